@@ -1,0 +1,97 @@
+"""Explicit run configuration and the hashes that key cached step outputs.
+
+A cache key is the hash of everything a step's output depends on (the component's
+identity and the step options), so changing an upstream option recomputes exactly what
+depends on it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field, is_dataclass
+from pathlib import Path
+from typing import Any
+
+
+def canonical(value: Any) -> Any:
+    """A JSON-able, order-independent form of configuration values."""
+    if is_dataclass(value) and not isinstance(value, type):
+        return canonical(asdict(value))
+    if isinstance(value, dict):
+        return {str(k): canonical(v) for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(value, (list, tuple)):
+        return [canonical(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def stable_hash(value: Any, length: int = 10) -> str:
+    text = json.dumps(canonical(value), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:length]
+
+
+def file_sha256(path: Path | str) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def parse_options(items: list[str] | None, flag: str) -> dict[str, Any]:
+    """``["key=value", …]`` from repeatable CLI flags; values parsed as JSON when they can be."""
+    from .errors import ConfigError
+
+    options: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"{flag} '{item}' is not KEY=VALUE (e.g. {flag} max_keypoints=2048)")
+        try:
+            options[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            options[key] = raw
+    return options
+
+
+@dataclass(frozen=True)
+class ComponentConfig:
+    """A registry name plus the keyword options its factory receives."""
+
+    name: str
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class LocalizationConfig:
+    ransac_max_error: float = 12.0  # pixels, as hloc on Aachen
+    covisibility_clustering: bool = False
+    seed: int = 0  # RANSAC's random seed: fixed, so poses are identical run to run
+    min_inliers: int = 6  # fewer inliers than this and the query counts as not localized
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    dataset: str
+    retrieval: ComponentConfig = ComponentConfig("vlad")
+    db_retrieval: ComponentConfig | None = None  # partial divide-and-conquer: database model
+    features: ComponentConfig = ComponentConfig("sift")
+    matcher: ComponentConfig = ComponentConfig("mnn")
+    dataset_options: dict[str, Any] = field(default_factory=dict)
+    localization: LocalizationConfig = LocalizationConfig()
+    top_n: tuple[int, ...] = (1, 5, 10)
+    num_pairs: int = 50
+    reference_pairs: int = 20  # covisible database pairs per image for re-triangulation
+    output_root: Path = Path("outputs")
+    data_root: Path = Path("datasets")
+    run_name: str | None = None
+    overwrite: bool = False
+
+    def default_run_name(self) -> str:
+        parts = [self.retrieval.name]
+        if self.db_retrieval is not None:
+            parts[0] += f"@db-{self.db_retrieval.name}"
+        parts += [self.features.name, self.matcher.name]
+        return "+".join(part.replace("/", "_").replace(":", "_") for part in parts)

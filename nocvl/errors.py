@@ -1,0 +1,41 @@
+"""Errors a user can cause. The CLI prints them as one line and exits with code 2."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class NocvlError(Exception):
+    """Base class: the message names what is wrong, where, and how to fix it."""
+
+
+class InputFileError(NocvlError):
+    """A malformed line in a user-supplied text file."""
+
+    def __init__(self, path: Path | str, line_number: int | None, problem: str, fix: str):
+        where = f"{path}:{line_number}" if line_number is not None else str(path)
+        super().__init__(f"{where}: {problem}. Fix: {fix}")
+        self.path = Path(path)
+        self.line_number = line_number
+
+
+class MissingFileError(NocvlError):
+    """A file or folder the step needs is not there."""
+
+    def __init__(self, path: Path | str, fix: str):
+        super().__init__(f"missing {path}. Fix: {fix}")
+        self.path = Path(path)
+
+
+class UnknownNameError(NocvlError):
+    """A registry lookup for a name that is not registered."""
+
+    def __init__(self, kind: str, name: str, valid: list[str]):
+        super().__init__(f"unknown {kind} '{name}'; valid {kind} names: {', '.join(valid)}")
+        self.kind = kind
+        self.name = name
+        self.valid = valid
+
+
+class ConfigError(NocvlError):
+    """An option value that cannot work."""

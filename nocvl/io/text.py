@@ -1,0 +1,200 @@
+"""Line-oriented text formats: pairs, query lists with intrinsics, and pose results.
+
+Every parser reports the file, the line number and the fix for a malformed line.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+
+from ..errors import InputFileError, MissingFileError
+from .atomic import write_text
+
+# Parameter counts of the COLMAP camera models that queries use.
+CAMERA_MODEL_PARAMS = {
+    "SIMPLE_PINHOLE": 3,
+    "PINHOLE": 4,
+    "SIMPLE_RADIAL": 4,
+    "RADIAL": 5,
+    "OPENCV": 8,
+    "OPENCV_FISHEYE": 8,
+    "FULL_OPENCV": 12,
+    "SIMPLE_RADIAL_FISHEYE": 4,
+    "RADIAL_FISHEYE": 5,
+    "THIN_PRISM_FISHEYE": 12,
+}
+
+
+def _content_lines(path: Path) -> Iterator[tuple[int, list[str]]]:
+    """(line number, whitespace-split fields) of each non-empty, non-comment line."""
+    if not path.exists():
+        raise MissingFileError(path, "check the path")
+    with path.open() as handle:
+        for number, line in enumerate(handle, start=1):
+            stripped = line.strip()
+            if stripped and not stripped.startswith("#"):
+                yield number, stripped.split()
+
+
+# -- pairs -------------------------------------------------------------------------
+
+
+def read_pairs(path: Path | str) -> list[tuple[str, str]]:
+    """hloc pairs file: ``name0 name1`` per line."""
+    path = Path(path)
+    pairs = []
+    for number, fields in _content_lines(path):
+        if len(fields) != 2:
+            raise InputFileError(
+                path, number, f"expected 2 image names, found {len(fields)} fields",
+                "write one pair per line as 'query_name database_name' (names contain no spaces)",
+            )
+        pairs.append((fields[0], fields[1]))
+    return pairs
+
+
+def write_pairs(path: Path | str, pairs: Iterable[tuple[str, str]]) -> None:
+    write_text(path, "".join(f"{a} {b}\n" for a, b in pairs))
+
+
+# -- query lists --------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A COLMAP camera: model name, image size and parameters."""
+
+    model: str
+    width: int
+    height: int
+    params: tuple[float, ...]
+
+    def to_pycolmap(self):
+        import pycolmap
+
+        return pycolmap.Camera(
+            model=self.model, width=self.width, height=self.height, params=list(self.params)
+        )
+
+    def to_line(self) -> str:
+        params = " ".join(repr(float(p)) for p in self.params)
+        return f"{self.model} {self.width} {self.height} {params}"
+
+
+def read_query_list(path: Path | str) -> dict[str, CameraSpec]:
+    """``name MODEL WIDTH HEIGHT params…`` per line (Aachen's ``*_with_intrinsics.txt``)."""
+    path = Path(path)
+    cameras: dict[str, CameraSpec] = {}
+    for number, fields in _content_lines(path):
+        if len(fields) < 4:
+            raise InputFileError(
+                path, number, f"expected 'name MODEL WIDTH HEIGHT params...', found {len(fields)} fields",
+                "add the camera model, image size and parameters after the image name",
+            )
+        name, model = fields[0], fields[1]
+        if model not in CAMERA_MODEL_PARAMS:
+            raise InputFileError(
+                path, number, f"unknown camera model '{model}'",
+                f"use one of {', '.join(CAMERA_MODEL_PARAMS)}",
+            )
+        expected = CAMERA_MODEL_PARAMS[model]
+        if len(fields) - 4 != expected:
+            raise InputFileError(
+                path, number, f"{model} takes {expected} parameters, found {len(fields) - 4}",
+                f"write exactly {expected} parameters after WIDTH HEIGHT",
+            )
+        try:
+            width, height = int(fields[2]), int(fields[3])
+            params = tuple(float(value) for value in fields[4:])
+        except ValueError:
+            raise InputFileError(
+                path, number, "width/height must be integers and parameters numbers",
+                "check for a stray word or comma in the line",
+            ) from None
+        if name in cameras:
+            raise InputFileError(path, number, f"'{name}' is listed twice", "remove the duplicate line")
+        cameras[name] = CameraSpec(model, width, height, params)
+    return cameras
+
+
+def write_query_list(path: Path | str, cameras: dict[str, CameraSpec]) -> None:
+    write_text(path, "".join(f"{name} {camera.to_line()}\n" for name, camera in cameras.items()))
+
+
+# -- poses --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A world→camera rigid transform x_cam = R x_world + t."""
+
+    R: np.ndarray
+    t: np.ndarray
+
+    @property
+    def center(self) -> np.ndarray:
+        return -self.R.T @ self.t
+
+    @staticmethod
+    def from_qt(qvec_wxyz: Iterable[float], tvec: Iterable[float]) -> "Pose":
+        w, x, y, z = np.asarray(list(qvec_wxyz), dtype=np.float64) / np.linalg.norm(list(qvec_wxyz))
+        R = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            ]
+        )
+        return Pose(R, np.asarray(list(tvec), dtype=np.float64))
+
+    def qvec(self) -> np.ndarray:
+        """Scalar-first unit quaternion (w, x, y, z) with w ≥ 0."""
+        import pycolmap
+
+        xyzw = pycolmap.Rotation3d(self.R).quat
+        q = np.array([xyzw[3], xyzw[0], xyzw[1], xyzw[2]])
+        return q if q[0] >= 0 else -q
+
+    def to_rigid3d(self):
+        import pycolmap
+
+        return pycolmap.Rigid3d(pycolmap.Rotation3d(self.R), self.t)
+
+    @staticmethod
+    def from_rigid3d(rigid) -> "Pose":
+        matrix = np.asarray(rigid.matrix())
+        return Pose(matrix[:, :3].copy(), matrix[:, 3].copy())
+
+
+def read_poses(path: Path | str) -> dict[str, Pose]:
+    """visuallocalization.net results: ``name qw qx qy qz tx ty tz`` (world→camera)."""
+    path = Path(path)
+    poses: dict[str, Pose] = {}
+    for number, fields in _content_lines(path):
+        if len(fields) != 8:
+            raise InputFileError(
+                path, number, f"expected 'name qw qx qy qz tx ty tz', found {len(fields)} fields",
+                "write the image name followed by 7 numbers",
+            )
+        try:
+            values = [float(v) for v in fields[1:]]
+        except ValueError:
+            raise InputFileError(path, number, "pose values must be numbers", "check the line") from None
+        if np.linalg.norm(values[:4]) < 1e-9:
+            raise InputFileError(path, number, "the quaternion is zero", "write a unit quaternion qw qx qy qz")
+        poses[fields[0]] = Pose.from_qt(values[:4], values[4:])
+    return poses
+
+
+def format_pose_line(name: str, pose: Pose) -> str:
+    q = pose.qvec()
+    values = " ".join(f"{v:.10g}" for v in (*q, *pose.t))
+    return f"{name} {values}\n"
+
+
+def write_poses(path: Path | str, poses: dict[str, Pose]) -> None:
+    write_text(path, "".join(format_pose_line(name, pose) for name, pose in poses.items()))

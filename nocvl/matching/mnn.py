@@ -1,0 +1,63 @@
+"""Mutual nearest neighbours with Lowe's ratio test, on unit-norm descriptors."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..features.base import LocalFeatures
+
+
+@dataclass(frozen=True)
+class MutualNNConfig:
+    ratio: float | None = 0.9  # Lowe's ratio on distances; None disables it
+    max_distance: float | None = None  # on L2 distance between unit descriptors
+
+
+def mutual_nn_match(
+    desc0: torch.Tensor, desc1: torch.Tensor, ratio: float | None, max_distance: float | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """matches0 (N0,) with -1 where unmatched, and scores0 = similarity (N0,)."""
+    n0 = desc0.shape[0]
+    if n0 == 0 or desc1.shape[0] == 0:
+        return np.full(n0, -1, np.int32), np.zeros(n0, np.float32)
+    similarity = desc0 @ desc1.T
+    k = 2 if desc1.shape[0] > 1 else 1
+    top_sim, top_idx = similarity.topk(k, dim=1)
+    nn01 = top_idx[:, 0]
+    nn10 = similarity.argmax(dim=0)
+    keep = nn10[nn01] == torch.arange(n0)
+    distance = torch.sqrt(torch.clamp(2 - 2 * top_sim, min=0))
+    if ratio is not None and k == 2:
+        keep &= distance[:, 0] <= ratio * distance[:, 1]
+    if max_distance is not None:
+        keep &= distance[:, 0] <= max_distance
+    matches0 = torch.where(keep, nn01, torch.full_like(nn01, -1))
+    scores0 = torch.where(keep, top_sim[:, 0], torch.zeros_like(top_sim[:, 0]))
+    return matches0.numpy().astype(np.int32), scores0.numpy().astype(np.float32)
+
+
+class MutualNNMatcher:
+    def __init__(self, **options: Any):
+        self.config = MutualNNConfig(**options)
+
+    def identity(self) -> dict[str, Any]:
+        return {"name": "mnn", **asdict(self.config)}
+
+    def check_features(self, features_identity: dict[str, Any]) -> None:
+        """Any descriptor works: mutual NN needs no training."""
+
+    def match(
+        self, pairs: list[tuple[LocalFeatures, LocalFeatures]]
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        with torch.inference_mode():
+            return [
+                mutual_nn_match(
+                    torch.from_numpy(f0.descriptors), torch.from_numpy(f1.descriptors),
+                    self.config.ratio, self.config.max_distance,
+                )
+                for f0, f1 in pairs
+            ]

@@ -1,0 +1,67 @@
+"""One registry type for datasets, retrievers, feature extractors and matchers.
+
+A registry maps a name to a ``"module:attribute"`` string, so nothing heavy is imported
+until an entry is used, and to entry points of a Python entry-point group, so plug-in
+packages register without touching nocvl. The table is fixed at construction: there is
+no global mutable state to register into at import time.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from functools import cache
+from importlib.metadata import entry_points
+from typing import Any, Callable
+
+from .errors import ConfigError, UnknownNameError
+
+
+def load_object(target: str) -> Any:
+    """Import ``package.module:attribute`` and return the attribute."""
+    module_name, _, attribute = target.partition(":")
+    if not module_name or not attribute:
+        raise ConfigError(f"'{target}' is not of the form package.module:attribute")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as error:
+        raise ConfigError(f"cannot import '{module_name}' for '{target}': {error}") from error
+    try:
+        return getattr(module, attribute)
+    except AttributeError:
+        raise ConfigError(f"module '{module_name}' has no attribute '{attribute}'") from None
+
+
+@cache
+def plugin_targets(group: str) -> dict[str, str]:
+    """Entry points of ``group`` as name → ``module:attribute`` (read once per process)."""
+    return {ep.name: ep.value for ep in entry_points(group=group)}
+
+
+@dataclass(frozen=True)
+class Registry:
+    """Names of one kind of component (``kind``), built-in and from entry points."""
+
+    kind: str
+    builtin: dict[str, str]
+    entry_point_group: str
+
+    def plugins(self) -> dict[str, str]:
+        return plugin_targets(self.entry_point_group)
+
+    def names(self) -> list[str]:
+        return sorted({*self.builtin, *self.plugins()})
+
+    def target(self, name: str) -> str:
+        """The ``module:attribute`` behind a name; ``module:attribute`` itself is accepted."""
+        if name in self.builtin:
+            return self.builtin[name]
+        plugins = self.plugins()
+        if name in plugins:
+            return plugins[name]
+        if ":" in name:
+            return name
+        raise UnknownNameError(self.kind, name, self.names())
+
+    def load(self, name: str) -> Callable[..., Any]:
+        return load_object(self.target(name))

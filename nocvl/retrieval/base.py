@@ -1,0 +1,62 @@
+"""Global retrieval: the retriever protocol and the step that writes descriptors.
+
+global-descriptors.h5 follows hloc: per image a group ``<name>`` with
+``global_descriptor`` (D,) float32, L2-normalised.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Iterable, Protocol
+
+import numpy as np
+from tqdm import tqdm
+
+from ..images import iter_images
+from ..io.h5 import GLOBAL_DESCRIPTOR, ResumableH5Writer
+
+
+class GlobalRetriever(Protocol):
+    """Images → L2-normalised descriptors whose inner product ranks places."""
+
+    dim: int
+
+    def prepare(self, image_root: Path, database: list[str], workdir: Path) -> None:
+        """Learn what the method learns from the database (e.g. a VLAD vocabulary),
+        caching it under ``workdir``; a no-op for pretrained networks."""
+
+    def identity(self) -> dict[str, Any]:
+        """Everything the descriptors depend on (architecture, dim, pre-processing,
+        weights' sha256, learned vocabulary): the cache key. Valid after ``prepare``."""
+
+    def describe(self, images: list[np.ndarray]) -> np.ndarray:
+        """(B, dim) float32, each row of unit L2 norm; images are RGB uint8 (H, W, 3)."""
+
+
+def extract_global_descriptors(
+    retriever: GlobalRetriever,
+    image_root: Path,
+    names: Iterable[str],
+    output: Path,
+    batch_size: int = 8,
+    description: str = "global descriptors",
+) -> int:
+    """Add descriptors of every image in ``names`` not yet in ``output``; returns the count."""
+    with ResumableH5Writer(output, GLOBAL_DESCRIPTOR) as writer:
+        todo = [name for name in dict.fromkeys(names) if name not in writer.done()]
+        batch: list[tuple[str, np.ndarray]] = []
+
+        def flush() -> None:
+            descriptors = retriever.describe([image for _, image in batch])
+            for (name, _), descriptor in zip(batch, descriptors):
+                writer.add(name, {GLOBAL_DESCRIPTOR: descriptor.astype(np.float32)})
+            batch.clear()
+
+        for name, image in tqdm(iter_images(image_root, todo), total=len(todo), desc=description,
+                                unit="img", leave=False):
+            batch.append((name, image))
+            if len(batch) == batch_size:
+                flush()
+        if batch:
+            flush()
+    return len(todo)

@@ -1,0 +1,61 @@
+"""Top-N database images per query by inner product (faiss), read in chunks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Sequence
+
+import faiss
+import numpy as np
+
+from ..io.h5 import GLOBAL_DESCRIPTOR, open_for_reading
+
+
+def read_descriptors(path: Path, names: Sequence[str]) -> np.ndarray:
+    with open_for_reading(path, "global descriptors") as handle:
+        missing = [name for name in names if name not in handle]
+        if missing:
+            raise KeyError(f"{path} has no global descriptor for {missing[0]} (and {len(missing) - 1} more)")
+        return np.stack([handle[name][GLOBAL_DESCRIPTOR][()] for name in names]).astype(np.float32)
+
+
+def top_n(
+    query_descriptors: np.ndarray, db_descriptors: np.ndarray, n: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(scores, indices) of the ``n`` most similar database rows, exact inner product."""
+    index = faiss.IndexFlatIP(db_descriptors.shape[1])
+    index.add(np.ascontiguousarray(db_descriptors, dtype=np.float32))
+    return index.search(np.ascontiguousarray(query_descriptors, dtype=np.float32), min(n, len(db_descriptors)))
+
+
+def retrieval_pairs(
+    query_names: Sequence[str],
+    db_names: Sequence[str],
+    query_descriptors_path: Path,
+    db_descriptors_path: Path,
+    n: int,
+    group_of: Callable[[str], str] | None = None,
+) -> list[tuple[str, str]]:
+    """(query, db) pairs, the ``n`` best per query in rank order.
+
+    With ``group_of``, each query searches only the database images of its own group
+    (e.g. the same RobotCar camera).
+    """
+    groups: dict[str, tuple[list[str], list[str]]] = {}
+    for name in query_names:
+        groups.setdefault(group_of(name) if group_of else "", ([], []))[0].append(name)
+    for name in db_names:
+        key = group_of(name) if group_of else ""
+        if key in groups:
+            groups[key][1].append(name)
+    ranked: dict[str, list[str]] = {}
+    for queries, database in groups.values():
+        if not database:
+            continue
+        _, indices = top_n(
+            read_descriptors(query_descriptors_path, queries),
+            read_descriptors(db_descriptors_path, database), n,
+        )
+        for query, row in zip(queries, indices):
+            ranked[query] = [database[i] for i in row if i >= 0]
+    return [(query, db) for query in query_names for db in ranked.get(query, [])]
