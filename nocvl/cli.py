@@ -17,6 +17,7 @@ from .errors import NocvlError
 COMMANDS = {
     "run": ("nocvl.commands.run", "localize a dataset's queries and report success rates"),
     "datasets": ("nocvl.commands.datasets", "list known datasets and whether each is present"),
+    "weights": ("nocvl.commands.weights", "list, fetch and verify pretrained weight files (offline-safe)"),
 }
 
 

@@ -34,3 +34,22 @@ def write_text(destination: Path | str, text: str) -> None:
 
 def write_json(destination: Path | str, data: Any) -> None:
     write_text(destination, json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
+
+
+@contextmanager
+def atomic_dir(destination: Path | str) -> Iterator[Path]:
+    """Yield an empty temporary folder next to ``destination``; it replaces
+    ``destination`` on success and is removed on failure."""
+    import shutil
+
+    destination = Path(destination)
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    temporary = Path(tempfile.mkdtemp(prefix=f".{destination.name}.", suffix=".partial",
+                                      dir=destination.parent))
+    try:
+        yield temporary
+        if destination.exists():
+            shutil.rmtree(destination)
+        os.replace(temporary, destination)
+    finally:
+        shutil.rmtree(temporary, ignore_errors=True)

@@ -1,0 +1,98 @@
+"""``nocvl run``: the whole localization benchmark on one dataset."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+
+def default_data_root() -> Path:
+    return Path(os.environ.get("NOCVL_DATA_ROOT", "datasets"))
+
+
+def add_component_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options shared by commands that build retrievers (run, vpr)."""
+    parser.add_argument("--retrieval", default="vlad",
+                        help="global retriever name, or package.module:factory (default vlad)")
+    parser.add_argument("--weights", help="weights file of the retrieval model")
+    parser.add_argument("--retrieval-opt", action="append", metavar="KEY=VALUE",
+                        help="retriever option, repeatable (e.g. backbone=ResNet50)")
+    parser.add_argument("--db-retrieval", help="partial divide-and-conquer: the day model that encodes "
+                        "the database and day queries (night queries use --retrieval)")
+    parser.add_argument("--db-weights", help="weights file of the --db-retrieval model")
+    parser.add_argument("--db-retrieval-opt", action="append", metavar="KEY=VALUE")
+    parser.add_argument("--data-root", type=Path, default=default_data_root(),
+                        help="where datasets live (default $NOCVL_DATA_ROOT or datasets/)")
+    parser.add_argument("--dataset-opt", action="append", metavar="KEY=VALUE",
+                        help="dataset option, repeatable (e.g. scale=0.5 for the synthetic city)")
+    parser.add_argument("--out", type=Path, default=Path("outputs"), help="output root (default outputs/)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--dataset", required=True, help="dataset name (see `nocvl datasets`) or colmap:PATH")
+    add_component_arguments(parser)
+    parser.add_argument("--features", default="sift", help="local features (default sift)")
+    parser.add_argument("--feature-opt", action="append", metavar="KEY=VALUE")
+    parser.add_argument("--matcher", default="mnn", help="matcher (default mnn)")
+    parser.add_argument("--matcher-opt", action="append", metavar="KEY=VALUE")
+    parser.add_argument("--top-n", default="1,5,10",
+                        help="localize from the top-N retrieved images, comma-separated (default 1,5,10)")
+    parser.add_argument("--num-pairs", type=int, default=50, help="retrieved images per query (default 50)")
+    parser.add_argument("--seed", type=int, default=0, help="RANSAC seed (default 0)")
+    parser.add_argument("--ransac-max-error", type=float, default=12.0, help="pixels (default 12)")
+    parser.add_argument("--covisibility-clustering", action="store_true")
+    parser.add_argument("--run-name", help="folder name of the run (default retrieval+features+matcher)")
+    parser.add_argument("--overwrite", action="store_true", help="recompute this run's outputs")
+
+
+def component(name: str, options: list[str] | None, flag: str, weights: str | None = None):
+    from ..config import ComponentConfig, parse_options
+
+    values = parse_options(options, flag)
+    if weights:
+        values["weights"] = weights
+    return ComponentConfig(name, values)
+
+
+def parse_top_n(text: str) -> tuple[int, ...]:
+    from ..errors import ConfigError
+
+    try:
+        values = tuple(sorted({int(v) for v in text.split(",") if v.strip()}))
+    except ValueError:
+        raise ConfigError(f"--top-n '{text}' must be comma-separated integers, e.g. 1,5,10") from None
+    if not values or values[0] < 1:
+        raise ConfigError(f"--top-n '{text}' must list positive integers, e.g. 1,5,10")
+    return values
+
+
+def build_config(args: argparse.Namespace):
+    from ..config import LocalizationConfig, RunConfig, parse_options
+    from ..errors import ConfigError
+
+    top_n = parse_top_n(args.top_n)
+    if args.num_pairs < max(top_n):
+        raise ConfigError(f"--num-pairs {args.num_pairs} is below the largest --top-n {max(top_n)}")
+    return RunConfig(
+        dataset=args.dataset,
+        retrieval=component(args.retrieval, args.retrieval_opt, "--retrieval-opt", args.weights),
+        db_retrieval=(component(args.db_retrieval, args.db_retrieval_opt, "--db-retrieval-opt", args.db_weights)
+                      if args.db_retrieval else None),
+        features=component(args.features, args.feature_opt, "--feature-opt"),
+        matcher=component(args.matcher, args.matcher_opt, "--matcher-opt"),
+        dataset_options=parse_options(args.dataset_opt, "--dataset-opt"),
+        localization=LocalizationConfig(ransac_max_error=args.ransac_max_error,
+                                        covisibility_clustering=args.covisibility_clustering, seed=args.seed),
+        top_n=top_n, num_pairs=args.num_pairs, output_root=args.out, data_root=args.data_root,
+        run_name=args.run_name, overwrite=args.overwrite,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..pipeline import Pipeline, format_table
+
+    result = Pipeline(build_config(args)).run()
+    print(format_table(result.metrics))
+    print(f"\noutputs: {result.run_dir}")
+    return 0

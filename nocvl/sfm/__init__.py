@@ -1,0 +1,1 @@
+"""Reference models: re-triangulation at known poses, covisibility, reconstruction."""
