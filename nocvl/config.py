@@ -85,6 +85,7 @@ class RunConfig:
     num_pairs: int = 50
     reference_pairs: int = 20  # covisible database pairs per image for re-triangulation
     output_root: Path = Path("outputs")
+    pairs_root: Path = Path("pairs")  # retrieval pairs are also written here, for reuse
     data_root: Path = Path("datasets")
     run_name: str | None = None
     overwrite: bool = False

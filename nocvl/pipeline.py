@@ -83,12 +83,16 @@ class Pipeline:
         self.config = config
         self.log = log
         self.steps: list[str] = []
-        self.dataset = load_dataset(config.dataset, config.data_root, config.dataset_options)
-        self.workspace = workspace_for(self.dataset, config.output_root)
-        self.run_dir = config.output_root / self.dataset.name / (config.run_name or config.default_run_name())
+        # Names and options are checked before any dataset is generated or loaded.
         self.extractor = create(EXTRACTORS, config.features)
         self.matcher = create(MATCHERS, config.matcher)
         self.matcher.check_features(self.extractor.identity())
+        for retrieval in (config.retrieval, config.db_retrieval):
+            if retrieval is not None:
+                RETRIEVERS.target(retrieval.name)
+        self.dataset = load_dataset(config.dataset, config.data_root, config.dataset_options)
+        self.workspace = workspace_for(self.dataset, config.output_root)
+        self.run_dir = config.output_root / self.dataset.name / (config.run_name or config.default_run_name())
 
     def step(self, name: str, computed: int, total: int) -> None:
         line = f"{name}: {'cached' if computed == 0 else f'computed {computed} of {total}'}"
@@ -193,8 +197,9 @@ class Pipeline:
         record = {"config": canonical(config), "dataset_root": str(dataset.image_root.parent)}
         self.prepare_run_dir(record)
         pairs, identities, routes = self.retrieval()
-        pairs_name = f"pairs-query-{slug(config.retrieval.name)}{config.num_pairs}.txt"
+        pairs_name = f"pairs-query-{slug(self.run_dir.name.split('+')[0])}{config.num_pairs}.txt"
         write_pairs(self.run_dir / pairs_name, pairs)
+        write_pairs(config.pairs_root / self.dataset.name / pairs_name, pairs)
         paths = self.paths()
         identities |= {"features": self.extractor.identity(), "matcher": self.matcher.identity()}
         record["components"] = identities

@@ -42,6 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="RANSAC seed (default 0)")
     parser.add_argument("--ransac-max-error", type=float, default=12.0, help="pixels (default 12)")
     parser.add_argument("--covisibility-clustering", action="store_true")
+    parser.add_argument("--pairs-dir", type=Path, default=Path("pairs"),
+                        help="where retrieval pairs files are also written (default pairs/)")
     parser.add_argument("--run-name", help="folder name of the run (default retrieval+features+matcher)")
     parser.add_argument("--overwrite", action="store_true", help="recompute this run's outputs")
 
@@ -85,6 +87,7 @@ def build_config(args: argparse.Namespace):
         localization=LocalizationConfig(ransac_max_error=args.ransac_max_error,
                                         covisibility_clustering=args.covisibility_clustering, seed=args.seed),
         top_n=top_n, num_pairs=args.num_pairs, output_root=args.out, data_root=args.data_root,
+        pairs_root=args.pairs_dir,
         run_name=args.run_name, overwrite=args.overwrite,
     )
 
