@@ -38,6 +38,7 @@ from .matching.base import match_pairs
 from .retrieval import RETRIEVERS
 from .retrieval.base import extract_global_descriptors
 from .retrieval.search import retrieval_pairs
+from .sfm.reconstruct import ensure_reference_model
 from .sfm.triangulate import TriangulationConfig, covisibility_pairs, triangulate_reference
 
 RECALL_NS = (1, 5, 10)
@@ -196,11 +197,15 @@ class Pipeline:
         config, dataset = self.config, self.dataset
         record = {"config": canonical(config), "dataset_root": str(dataset.image_root.parent)}
         self.prepare_run_dir(record)
+        paths = self.paths()
+        # An images-only scene gets its reference model built with the run's features first.
+        self.dataset = dataset = ensure_reference_model(
+            dataset, self.extractor, self.matcher, paths["features"], paths["matches"], self.workspace, self.log)
+        paths = self.paths()  # the reference model's key depends on the dataset's model
         pairs, identities, routes = self.retrieval()
         pairs_name = f"pairs-query-{slug(self.run_dir.name.split('+')[0])}{config.num_pairs}.txt"
         write_pairs(self.run_dir / pairs_name, pairs)
         write_pairs(config.pairs_root / self.dataset.name / pairs_name, pairs)
-        paths = self.paths()
         identities |= {"features": self.extractor.identity(), "matcher": self.matcher.identity()}
         record["components"] = identities
         names = list(dataset.database) + [q.name for q in dataset.queries]

@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 from ..errors import NocvlError
 from ..io.h5 import open_for_reading, read_matches
+from ..matching.base import unique_pairs
 from .model import images_by_name, poses_only_copy, quiet_colmap, write_model
 
 
@@ -129,7 +130,7 @@ def triangulate_reference(
     """Write to ``output`` a model with the poses of ``reference`` and new 3-D points."""
     empty = poses_only_copy(reference)
     known = set(images_by_name(empty))
-    pairs = [(a, b) for a, b in pairs if a in known and b in known and a != b]
+    pairs = [(a, b) for a, b in unique_pairs(pairs) if a in known and b in known]
     with tempfile.TemporaryDirectory(prefix="nocvl-triangulation-") as scratch:
         database_path = Path(scratch) / "database.db"
         with open_for_reading(features_path, "local features") as features, \

@@ -1,0 +1,34 @@
+"""Datasets by name (plug-ins: entry-point group ``nocvl.datasets``).
+
+Each entry is a :class:`~nocvl.datasets.base.DatasetSpec` object.
+"""
+
+from ..registry import Registry
+
+DATASETS = Registry(
+    kind="dataset",
+    builtin={
+        "synthetic": "nocvl.datasets.synthetic:SYNTHETIC",
+        "synthetic_day": "nocvl.datasets.synthetic:SYNTHETIC_DAY",
+        "synthetic_night": "nocvl.datasets.synthetic:SYNTHETIC_NIGHT",
+        "aachen_v1.1": "nocvl.datasets.aachen:AACHEN",
+        "aachen_v1.1_day": "nocvl.datasets.aachen:AACHEN_DAY",
+        "aachen_v1.1_night": "nocvl.datasets.aachen:AACHEN_NIGHT",
+        "robotcar_v2": "nocvl.datasets.robotcar:ROBOTCAR",
+        "robotcar_v2_night": "nocvl.datasets.robotcar:ROBOTCAR_NIGHT",
+        "robotcar_v2.dawn": "nocvl.datasets.robotcar:DAWN",
+        "robotcar_v2.dusk": "nocvl.datasets.robotcar:DUSK",
+        "robotcar_v2.night": "nocvl.datasets.robotcar:NIGHT_ONLY",
+        "robotcar_v2.night-rain": "nocvl.datasets.robotcar:NIGHT_RAIN",
+        "robotcar_v2.overcast-summer": "nocvl.datasets.robotcar:OVERCAST_SUMMER",
+        "robotcar_v2.overcast-winter": "nocvl.datasets.robotcar:OVERCAST_WINTER",
+        "robotcar_v2.rain": "nocvl.datasets.robotcar:RAIN",
+        "robotcar_v2.snow": "nocvl.datasets.robotcar:SNOW",
+        "robotcar_v2.sun": "nocvl.datasets.robotcar:SUN",
+        "tokyo247": "nocvl.datasets.vpr:TOKYO247",
+        "svox_night": "nocvl.datasets.vpr:SVOX_NIGHT",
+        "msls_night": "nocvl.datasets.vpr:MSLS_NIGHT",
+        "sfxl_night": "nocvl.datasets.vpr:SFXL_NIGHT",
+    },
+    entry_point_group="nocvl.datasets",
+)

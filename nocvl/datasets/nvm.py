@@ -1,0 +1,260 @@
+"""VisualSFM NVM_V3 models → COLMAP models (Aachen's ``aachen_v_1_1.nvm``, RobotCar's ``all.nvm``).
+
+```
+NVM_V3 [optional calibration]
+<number of cameras>
+<name> <focal> <qw qx qy qz> <cx cy cz> <radial distortion> 0     (one line per image)
+<number of points>
+<x y z> <r g b> <n> (<image index> <feature index> <u v>) × n     (one line per point)
+[further models…] [0]
+```
+The quaternion is the world→camera rotation R and ``c`` the camera centre, so
+t = −R c. Measurements ``u v`` are relative to the principal point (as COLMAP's own
+NVM export writes them); they become COLMAP pixels by adding it. Only the first model
+is converted: the models of one file live in unrelated coordinate frames.
+
+NVM stores no image size and only a focal length, so the cameras come from the
+benchmark's intrinsics (``camera_of``); an image it does not know is an error naming the
+NVM line. Without intrinsics, :func:`camera_from_nvm` reads the image size from the file
+and approximates VisualSFM's undistortion ``x_u = x_d (1 + r |x_d|²)`` (normalised
+coordinates) by COLMAP's SIMPLE_RADIAL with k = −r (its first-order inverse).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import warnings
+from array import array
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+from tqdm import tqdm
+
+from ..errors import InputFileError, MissingFileError, NocvlError
+from ..io.text import CameraSpec, Pose
+
+CameraLookup = Callable[[str], CameraSpec | None]  # image name (after renaming) → camera, or None
+
+
+@dataclass(frozen=True)
+class NvmImage:
+    name: str  # as written in the file
+    focal: float
+    pose: Pose  # world→camera
+    radial: float
+    line: int  # line number in the NVM file, for error messages
+
+
+def _lines(path: Path) -> Iterator[tuple[int, list[str]]]:
+    with path.open() as handle:
+        for number, line in enumerate(handle, start=1):
+            fields = line.split()
+            if fields:
+                yield number, fields
+
+
+def _count(path: Path, lines: Iterator[tuple[int, list[str]]], what: str) -> int:
+    try:
+        number, fields = next(lines)
+    except StopIteration:
+        raise InputFileError(path, None, f"the file ends before the {what} count",
+                             "re-download the model; the file is truncated") from None
+    if len(fields) != 1 or not fields[0].isdigit():
+        raise InputFileError(path, number, f"expected the {what} count (one integer), found '{' '.join(fields)}'",
+                             "check that the file is an NVM_V3 model as VisualSFM writes it")
+    return int(fields[0])
+
+
+def _image(path: Path, number: int, fields: list[str]) -> NvmImage:
+    if len(fields) != 11:
+        raise InputFileError(
+            path, number,
+            f"a camera line has 11 fields (name focal qw qx qy qz cx cy cz radial 0), found {len(fields)}",
+            "check the line; image names must not contain spaces",
+        )
+    try:
+        values = [float(v) for v in fields[1:10]]
+    except ValueError:
+        raise InputFileError(path, number, "camera values must be numbers", "check the line") from None
+    q, center = values[1:5], np.array(values[5:8])
+    if np.linalg.norm(q) < 1e-9:
+        raise InputFileError(path, number, "the quaternion is zero", "write a unit quaternion qw qx qy qz")
+    rotation = Pose.from_qt(q, np.zeros(3)).R
+    name = fields[0][2:] if fields[0].startswith("./") else fields[0]
+    return NvmImage(name, values[0], Pose(rotation, -rotation @ center), values[8], number)
+
+
+@dataclass
+class NvmPoints:
+    """The first model's points in flat arrays (millions of points fit in memory)."""
+
+    xyz: np.ndarray  # (P, 3) float64
+    rgb: np.ndarray  # (P, 3) uint8
+    offsets: np.ndarray  # (P + 1,) start of each point's observations
+    image_index: np.ndarray  # (O,) int32
+    uv: np.ndarray  # (O, 2) float64, relative to the principal point
+
+
+def _points(path: Path, lines: Iterator[tuple[int, list[str]]], count: int, num_images: int) -> NvmPoints:
+    xyz, rgb, offsets = array("d"), array("B"), array("q", [0])
+    image_index, uv = array("i"), array("d")
+    for _ in tqdm(range(count), desc=f"reading {path.name}", unit="pt", leave=False, mininterval=1.0):
+        try:
+            number, fields = next(lines)
+        except StopIteration:
+            raise InputFileError(path, None, f"the file ends before its {count} points",
+                                 "re-download the model; the file is truncated") from None
+        try:
+            n = int(fields[6])
+            if len(fields) != 7 + 4 * n:
+                raise ValueError
+            xyz.extend(float(v) for v in fields[:3])
+            rgb.extend(min(255, max(0, int(float(v)))) for v in fields[3:6])
+            observations = fields[7:]
+            images = [int(v) for v in observations[0::4]]
+            if images and (min(images) < 0 or max(images) >= num_images):
+                raise InputFileError(path, number, f"a measurement refers to image {max(images)} "
+                                     f"of a model with {num_images} images", "re-export the model")
+            image_index.extend(images)
+            for u, v in zip(observations[2::4], observations[3::4]):
+                uv.append(float(u))
+                uv.append(float(v))
+        except (ValueError, IndexError):
+            raise InputFileError(
+                path, number, "a point line is 'x y z r g b n' followed by n × 'image feature u v'",
+                "check the line; the file may be truncated or not NVM_V3",
+            ) from None
+        offsets.append(len(image_index))
+    return NvmPoints(
+        np.frombuffer(xyz, np.float64).reshape(-1, 3), np.frombuffer(rgb, np.uint8).reshape(-1, 3),
+        np.frombuffer(offsets, np.int64), np.frombuffer(image_index, np.int32),
+        np.frombuffer(uv, np.float64).reshape(-1, 2),
+    )
+
+
+def read_nvm(path: Path | str) -> tuple[list[NvmImage], NvmPoints]:
+    """Images and points of the first model of an NVM_V3 file."""
+    path = Path(path)
+    if not path.exists():
+        raise MissingFileError(path, "put the NVM model there, or pass the COLMAP model instead")
+    lines = _lines(path)
+    header = next(lines, None)
+    if header is None or not header[1][0].startswith("NVM_V3"):
+        raise InputFileError(path, header[0] if header else None, "the file does not start with 'NVM_V3'",
+                             "pass a VisualSFM NVM_V3 model (or a COLMAP model folder)")
+    num_images = _count(path, lines, "camera")
+    images = []
+    for _ in range(num_images):
+        entry = next(lines, None)
+        if entry is None:
+            raise InputFileError(path, None, f"the file ends before its {num_images} cameras",
+                                 "re-download the model; the file is truncated")
+        images.append(_image(path, *entry))
+    points = _points(path, lines, _count(path, lines, "point"), num_images)
+    following = next(lines, None)
+    if following is not None and following[1][0].isdigit() and int(following[1][0]) > 0:
+        warnings.warn(f"{path}:{following[0]}: the file holds more models; only the first "
+                      f"({num_images} images) is used, as hloc does", stacklevel=2)
+    return images, points
+
+
+def camera_from_nvm(image: NvmImage, image_root: Path) -> CameraSpec:
+    """SIMPLE_RADIAL from the NVM focal and radial term, principal point at the image centre."""
+    from ..images import read_image
+
+    height, width = read_image(image_root / image.name, grayscale=True).shape
+    return CameraSpec("SIMPLE_RADIAL", width, height, (image.focal, width / 2, height / 2, -image.radial))
+
+
+def principal_point(camera: CameraSpec) -> tuple[float, float]:
+    """(cx, cy) of a COLMAP camera model (the parameter after the focal length(s))."""
+    first = 1 if camera.model in {"SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL", "SIMPLE_RADIAL_FISHEYE",
+                                  "RADIAL_FISHEYE"} else 2
+    return camera.params[first], camera.params[first + 1]
+
+
+def nvm_to_reconstruction(
+    nvm_path: Path | str, camera_of: CameraLookup, rename: Callable[[str], str] = lambda name: name,
+    intrinsics_source: str = "the intrinsics file",
+):
+    """A pycolmap Reconstruction of the NVM's first model; ``rename`` maps NVM names to
+    image names (RobotCar's ``.png`` → ``.jpg``); ``camera_of`` gives each image's camera."""
+    import pycolmap
+
+    nvm_path = Path(nvm_path)
+    images, points = read_nvm(nvm_path)
+    reconstruction = pycolmap.Reconstruction()
+    camera_ids: dict[CameraSpec, int] = {}
+    names, principal = [], []
+    for image in images:
+        name = rename(image.name)
+        camera = camera_of(name)
+        if camera is None:
+            raise InputFileError(
+                nvm_path, image.line, f"image '{name}' has no camera in {intrinsics_source}",
+                f"use {intrinsics_source} of the same release as the model, or add a line "
+                f"'{name} MODEL WIDTH HEIGHT params...' for it",
+            )
+        if camera not in camera_ids:
+            camera_ids[camera] = len(camera_ids) + 1
+            pycolmap_camera = camera.to_pycolmap()
+            pycolmap_camera.camera_id = camera_ids[camera]
+            reconstruction.add_camera_with_trivial_rig(pycolmap_camera)
+        names.append(name)
+        principal.append(principal_point(camera))
+    if len(set(names)) != len(names):
+        raise NocvlError(f"{nvm_path}: an image is listed twice among the cameras. Fix: re-export the model")
+    # Each observation becomes its image's next 2-D point, in file order.
+    order = np.argsort(points.image_index, kind="stable")
+    counts = np.bincount(points.image_index, minlength=len(images))
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    point2D_index = np.empty(len(order), np.int64)
+    point2D_index[order] = np.arange(len(order)) - starts[points.image_index[order]]
+    xy = points.uv + np.asarray(principal, np.float64).reshape(-1, 2)[points.image_index]
+    for index, (image, name) in enumerate(zip(images, names)):
+        keypoints = xy[order[starts[index]:starts[index + 1]]]
+        camera_id = camera_ids[camera_of(name)]
+        reconstruction.add_image_with_trivial_frame(
+            pycolmap.Image(name=name, keypoints=keypoints.reshape(-1, 2), camera_id=camera_id, image_id=index + 1),
+            image.pose.to_rigid3d(),
+        )
+    for p in tqdm(range(len(points.xyz)), desc="building the COLMAP model", unit="pt", leave=False,
+                  mininterval=1.0):
+        span = range(points.offsets[p], points.offsets[p + 1])
+        track = pycolmap.Track([pycolmap.TrackElement(int(points.image_index[o]) + 1, int(point2D_index[o]))
+                                for o in span])
+        reconstruction.add_point3D(points.xyz[p], track, points.rgb[p])
+    return reconstruction
+
+
+def file_key(*paths: Path | None) -> str:
+    """A short key that changes when any input file changes (path, size, modification time)."""
+    digest = hashlib.sha256()
+    for path in paths:
+        if path is not None:
+            stat = Path(path).stat()
+            digest.update(f"{Path(path).resolve()}|{stat.st_size}|{stat.st_mtime_ns};".encode())
+    return digest.hexdigest()[:10]
+
+
+def convert_nvm_cached(
+    nvm_path: Path, cache_dir: Path, cameras: Callable[[], CameraLookup],
+    rename: Callable[[str], str] = lambda name: name, intrinsics_path: Path | None = None,
+) -> Path:
+    """The COLMAP model folder converted from ``nvm_path``, converted once and reused;
+    ``cameras()`` builds the camera lookup, only when a conversion is needed."""
+    from ..sfm.model import write_model
+
+    output = Path(cache_dir) / f"{Path(nvm_path).stem}-{file_key(nvm_path, intrinsics_path)}"
+    if (output / "points3D.bin").exists():
+        return output
+    source = str(intrinsics_path) if intrinsics_path else "the intrinsics"
+    reconstruction = nvm_to_reconstruction(nvm_path, cameras(), rename, intrinsics_source=source)
+    try:
+        write_model(reconstruction, output)
+    except OSError as error:
+        raise NocvlError(f"cannot write the converted model to {output} ({error.strerror}). "
+                         "Fix: pass --dataset-opt cache_dir=A_WRITABLE_FOLDER") from None
+    return output

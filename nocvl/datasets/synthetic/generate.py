@@ -1,0 +1,323 @@
+"""Write the synthetic city as a dataset folder in the Aachen Day-Night v1.1 layout.
+
+```
+images_upright/db/0000.jpg …                       database, street-view capture
+images_upright/query/{day,night}/synth/q0000.jpg …  each query pose by day and by night
+queries/{day,night}_time_queries_with_intrinsics.txt, queries/metadata.json
+ground_truth/{day,night}_time_queries_poses.txt   world→camera
+3D-models/poses/{cameras,images,points3D}.bin     database poses, no points
+3D-models/db_pairs.txt                            co-visible database pairs
+generator.json                                    version, seed, scale, every parameter
+```
+Everything is a function of (seed, scale): textures are seeded per surface and sensor
+noise per image, so the process pool's scheduling cannot change a byte. The folder is
+built under a temporary name and renamed into place when complete.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import shutil
+import tempfile
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field, replace
+from datetime import datetime, timedelta
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+from tqdm import tqdm
+
+from ...config import canonical
+from ...errors import ConfigError, NocvlError
+from ...io.atomic import atomic_dir, write_json
+from ...io.text import write_pairs, write_poses, write_query_list
+from . import VERSION
+from .cameras import CaptureConfig, coarse, db_cameras, db_pairs, query_cameras
+from .render import Camera, RenderConfig, encode_jpeg, render
+from .scene import Scene, SceneConfig, build_scene
+from .textures import Texture, mip_shapes, mip_pyramid, surface_texture, texture_shape
+
+CONDITIONS = ("day", "night")
+
+
+@dataclass(frozen=True)
+class SiteConfig:
+    """Where and when the queries were taken: Aachen, in winter (UTC+1, no daylight saving)."""
+
+    latitude: float = 50.776
+    longitude: float = 6.084
+    utc_offset_hours: int = 1
+    first_date: str = "2017-11-01"
+    days: int = 118  # to the end of February
+    day_hours: tuple[float, float] = (10.5, 13.5)  # local time: the sun is up
+    night_hours: tuple[float, float] = (22.5, 23.5)  # the sun is far below −6°
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    capture: CaptureConfig = field(default_factory=CaptureConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    site: SiteConfig = field(default_factory=SiteConfig)
+
+
+@dataclass(frozen=True)
+class RenderJob:
+    name: str  # relative to images_upright
+    camera: Camera
+    condition: str
+    noise_key: tuple[int, ...]  # seeds this image's sensor noise
+
+
+def db_name(index: int) -> str:
+    return f"db/{index:04d}.jpg"
+
+
+def query_name(condition: str, index: int) -> str:
+    return f"query/{condition}/synth/q{index:04d}.jpg"
+
+
+# -- textures shared with the workers through one memory-mapped file ---------------------
+
+
+@dataclass(frozen=True)
+class TextureStore:
+    """Offsets and shapes of every mip level of every surface's albedo and emission."""
+
+    path: str
+    levels: tuple[tuple[tuple[tuple[int, tuple[int, ...]], ...], ...], ...]  # [surface][albedo/emission][level]
+    ppm: tuple[tuple[float, float], ...]
+    size: int
+
+    @staticmethod
+    def plan(scene: Scene, config: SceneConfig, path: str = "") -> "TextureStore":
+        offset = 0
+        levels, ppms = [], []
+        for surface in scene.surfaces:
+            ppm = config.facade_ppm if surface.kind == "facade" else config.ground_ppm
+            shape = texture_shape(surface, ppm)
+            ppms.append((shape[1] / surface.width, shape[0] / surface.height))
+            maps = []
+            for _ in range(2 if surface.kind == "facade" else 1):
+                entries = []
+                for h, w in mip_shapes(shape):
+                    entries.append((offset, (h, w, 3)))
+                    offset += h * w * 3
+                maps.append(tuple(entries))
+            levels.append(tuple(maps))
+        return TextureStore(path, tuple(levels), tuple(ppms), offset)
+
+    def size_of(self, index: int) -> int:
+        return sum(int(np.prod(shape)) for entries in self.levels[index] for _, shape in entries)
+
+    def open(self, writable: bool) -> np.memmap:
+        return np.memmap(self.path, np.uint8, "r+" if writable else "r", shape=(self.size,))
+
+    def views(self, memory: np.ndarray, index: int) -> list[list[np.ndarray]]:
+        return [[memory[o:o + int(np.prod(s))].reshape(s) for o, s in entries] for entries in self.levels[index]]
+
+    def textures(self) -> list[Texture]:
+        memory = self.open(writable=False)
+        textures = []
+        for index, ppm in enumerate(self.ppm):
+            maps = self.views(memory, index)
+            emissive = maps[1] if len(maps) > 1 and maps[1][0].any() else None
+            textures.append(Texture(maps[0], emissive, ppm))
+        return textures
+
+
+# -- worker side -------------------------------------------------------------------------
+
+_WORKER: dict[str, Any] = {}
+
+
+def init_worker(scene: Scene, config: GeneratorConfig, seed: int, store: TextureStore, output: str,
+                single_threaded: bool) -> None:
+    if single_threaded:  # one OpenCV thread per process: the pool provides the parallelism
+        import cv2
+
+        cv2.setNumThreads(1)
+    _WORKER.clear()
+    _WORKER.update(scene=scene, config=config, seed=seed, store=store, output=Path(output))
+
+
+def texture_job(index: int) -> None:
+    scene, config, store = _WORKER["scene"], _WORKER["config"], _WORKER["store"]
+    rng = np.random.default_rng([_WORKER["seed"], 1, index])
+    maps = surface_texture(scene.surfaces[index], config.scene.facade_ppm, config.scene.ground_ppm, rng)
+    memory = store.open(writable=True)
+    for image, targets in zip(maps, store.views(memory, index)):
+        for level, target in zip(mip_pyramid(image), targets):
+            target[:] = level
+    memory.flush()
+
+
+def render_job(job: RenderJob) -> None:
+    if "textures" not in _WORKER:
+        _WORKER["textures"] = _WORKER["store"].textures()
+    config: GeneratorConfig = _WORKER["config"]
+    rng = np.random.default_rng([_WORKER["seed"], *job.noise_key])
+    image = render(_WORKER["scene"], _WORKER["textures"], job.camera, job.condition, config.render, rng)
+    (_WORKER["output"] / "images_upright" / job.name).write_bytes(encode_jpeg(image, config.render.jpeg_quality))
+
+
+class Workers:
+    """A process pool, or the calling process itself when only one core is available."""
+
+    def __init__(self, count: int, initargs: tuple):
+        self.pool = None
+        if count > 1:
+            methods = multiprocessing.get_all_start_methods()
+            # fork where there is one: spawned workers would re-run the caller's unguarded script
+            context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+            self.pool = ProcessPoolExecutor(count, mp_context=context, initializer=init_worker,
+                                            initargs=(*initargs, True))
+        else:
+            init_worker(*initargs, False)
+
+    def submit(self, function: Callable, items: Iterable) -> list:
+        if self.pool is None:
+            return [(function, item) for item in items]  # run by wait(), in this process
+        return [self.pool.submit(function, item) for item in items]
+
+    def wait(self, pending: list, description: str) -> None:
+        progress = tqdm(total=len(pending), desc=description, unit="item", leave=False)
+        if self.pool is None:
+            for function, item in pending:
+                function(item)
+                progress.update()
+        else:
+            for future in as_completed(pending):
+                future.result()
+                progress.update()
+        progress.close()
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+        _WORKER.clear()
+
+
+def available_cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def scratch_folder(size: int) -> tempfile.TemporaryDirectory:
+    """RAM-backed when /dev/shm has room (the textures never touch the disk), else /tmp."""
+    shm = Path("/dev/shm")
+    base = shm if shm.is_dir() and shutil.disk_usage(shm).free > 2 * size else None
+    return tempfile.TemporaryDirectory(prefix="nocvl-synthetic-", dir=base)
+
+
+# -- dataset files -----------------------------------------------------------------------
+
+
+def capture_times(site: SiteConfig, count: int, rng: np.random.Generator) -> dict[str, list[str]]:
+    """ISO-8601 UTC capture times of each query pose by day and by night (same date)."""
+    first = datetime.fromisoformat(site.first_date)
+    times: dict[str, list[str]] = {condition: [] for condition in CONDITIONS}
+    for _ in range(count):
+        date = first + timedelta(days=int(rng.integers(site.days)))
+        for condition, hours in zip(CONDITIONS, (site.day_hours, site.night_hours)):
+            local = date + timedelta(seconds=int(rng.uniform(*hours) * 3600))
+            utc = local - timedelta(hours=site.utc_offset_hours)
+            times[condition].append(utc.strftime("%Y-%m-%dT%H:%M:%SZ"))
+    return times
+
+
+def write_reference(path: Path, names: list[str], cameras: list[Camera]) -> None:
+    """The database with its true poses and no 3-D points, as a binary COLMAP model."""
+    import pycolmap
+
+    reconstruction = pycolmap.Reconstruction()
+    camera = cameras[0].spec().to_pycolmap()
+    camera.camera_id = 1
+    reconstruction.add_camera_with_trivial_rig(camera)
+    for image_id, (name, view) in enumerate(zip(names, cameras), start=1):
+        reconstruction.add_image_with_trivial_frame(
+            pycolmap.Image(name=name, camera_id=1, image_id=image_id), view.pose().to_rigid3d())
+    path.mkdir(parents=True, exist_ok=True)
+    reconstruction.write_binary(str(path))
+
+
+def write_queries(root: Path, queries: list[Camera], site: SiteConfig, rng: np.random.Generator) -> None:
+    times = capture_times(site, len(queries), rng)
+    metadata = {}
+    for condition in CONDITIONS:
+        names = [query_name(condition, k) for k in range(len(queries))]
+        write_query_list(root / "queries" / f"{condition}_time_queries_with_intrinsics.txt",
+                         {name: camera.spec() for name, camera in zip(names, queries)})
+        write_poses(root / "ground_truth" / f"{condition}_time_queries_poses.txt",
+                    {name: camera.pose() for name, camera in zip(names, queries)})
+        for name, when in zip(names, times[condition]):
+            metadata[name] = {"condition": condition, "capture_time": when,
+                              "latitude": site.latitude, "longitude": site.longitude}
+    write_json(root / "queries" / "metadata.json", metadata)
+
+
+def check_existing(root: Path, scale: float, seed: int) -> bool:
+    """True when ``root`` already holds this very dataset; an error when it holds another."""
+    info_path = root / "generator.json"
+    if not root.exists():
+        return False
+    if not info_path.exists():
+        raise NocvlError(f"{root} exists but is not a generated synthetic dataset (no generator.json). "
+                         "Fix: delete the folder or generate into another one")
+    info = json.loads(info_path.read_text())
+    if (info.get("version"), info.get("scale"), info.get("seed")) != (VERSION, scale, seed):
+        raise NocvlError(f"{info_path} describes version {info.get('version')}, scale {info.get('scale')}, "
+                         f"seed {info.get('seed')}, not version {VERSION}, scale {scale}, seed {seed}. "
+                         "Fix: delete the folder or generate into another one")
+    return True
+
+
+def generate(root: Path, scale: float = 1.0, seed: int = 0, workers: int | None = None) -> Path:
+    """Render the synthetic city into ``root`` (skipped when it is already there)."""
+    root, scale, seed = Path(root), float(scale), int(seed)
+    if not scale > 0:
+        raise ConfigError(f"synthetic dataset scale must be positive, not {scale} (e.g. scale=0.25)")
+    if check_existing(root, scale, seed):
+        return root
+    config = GeneratorConfig()
+    capture = config.capture
+    scene = build_scene(config.scene, np.random.default_rng([seed, 0]))
+    with atomic_dir(root) as work:
+        store = TextureStore.plan(scene, config.scene)
+        with scratch_folder(store.size) as scratch:
+            store = replace(store, path=str(Path(scratch) / "textures.u8"))
+            with open(store.path, "wb") as handle:
+                handle.truncate(store.size)
+            pool = Workers(min(workers or available_cores(), available_cores()),
+                           (scene, config, seed, store, str(work)))
+            try:
+                largest_first = sorted(range(len(scene.surfaces)), key=lambda i: -store.size_of(i))
+                pending = pool.submit(texture_job, largest_first)
+
+                db = db_cameras(scene, capture, max(capture.headings, round(capture.db_images * scale)))
+                db_names = [db_name(k) for k in range(len(db))]
+                db_views = coarse(scene, db, capture)
+                queries = query_cameras(scene, capture, max(1, round(capture.queries * scale)), db_views,
+                                        np.random.default_rng([seed, 2]))
+                write_pairs(work / "3D-models" / "db_pairs.txt", db_pairs(scene, db_names, db_views, capture))
+                write_queries(work, queries, config.site, np.random.default_rng([seed, 4]))
+                write_reference(work / "3D-models" / "poses", db_names, db)
+                pool.wait(pending, "synthetic textures")
+
+                jobs = [RenderJob(name, camera, "day", (3, 0, k)) for k, (name, camera) in enumerate(zip(db_names, db))]
+                for c, condition in enumerate(CONDITIONS, start=1):
+                    jobs += [RenderJob(query_name(condition, k), camera, condition, (3, c, k))
+                             for k, camera in enumerate(queries)]
+                for job in jobs:
+                    (work / "images_upright" / job.name).parent.mkdir(parents=True, exist_ok=True)
+                pool.wait(pool.submit(render_job, jobs), "synthetic images")
+            finally:
+                pool.close()
+        write_json(work / "generator.json", {
+            "generator": "nocvl.datasets.synthetic", "version": VERSION, "seed": seed, "scale": scale,
+            "config": canonical(asdict(config)),
+            "counts": {"database": len(db), "queries_per_condition": len(queries)},
+        })
+    return root
