@@ -17,6 +17,9 @@ from .errors import NocvlError
 COMMANDS = {
     "run": ("nocvl.commands.run", "localize a dataset's queries and report success rates"),
     "datasets": ("nocvl.commands.datasets", "list known datasets and whether each is present"),
+    "vpr": ("nocvl.commands.vpr", "place-recognition recall@1/5/10/20 on Tokyo 24/7, SVOX, MSLS, SF-XL night"),
+    "leaderboard": ("nocvl.commands.leaderboard", "tables of many runs (Markdown, LaTeX, CSV, HTML) and plots"),
+    "report": ("nocvl.commands.report", "an offline HTML report of one run, failures first"),
     "weights": ("nocvl.commands.weights", "list, fetch and verify pretrained weight files (offline-safe)"),
 }
 

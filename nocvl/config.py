@@ -81,6 +81,7 @@ class RunConfig:
     matcher: ComponentConfig = ComponentConfig("mnn")
     dataset_options: dict[str, Any] = field(default_factory=dict)
     localization: LocalizationConfig = LocalizationConfig()
+    search: dict[str, Any] = field(default_factory=dict)  # nocvl.retrieval.index.IndexConfig options
     top_n: tuple[int, ...] = (1, 5, 10)
     num_pairs: int = 50
     reference_pairs: int = 20  # covisible database pairs per image for re-triangulation

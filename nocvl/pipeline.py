@@ -37,6 +37,7 @@ from .matching import MATCHERS
 from .matching.base import match_pairs
 from .retrieval import RETRIEVERS
 from .retrieval.base import extract_global_descriptors
+from .retrieval.index import IndexConfig
 from .retrieval.search import retrieval_pairs
 from .sfm.reconstruct import ensure_reference_model
 from .sfm.triangulate import TriangulationConfig, covisibility_pairs, triangulate_reference
@@ -64,7 +65,13 @@ def load_dataset(name: str, data_root: Path, options: dict[str, Any]) -> Dataset
 
 
 def create(registry, component: ComponentConfig):
-    return registry.load(component.name)(**component.options)
+    factory = registry.load(component.name)
+    try:
+        return factory(**component.options)
+    except TypeError as error:  # an option the component does not take
+        if "argument" not in str(error):
+            raise
+        raise ConfigError(f"{registry.kind} '{component.name}': {error}; check its --*-opt options") from None
 
 
 def slug(text: str) -> str:
@@ -91,6 +98,10 @@ class Pipeline:
         for retrieval in (config.retrieval, config.db_retrieval):
             if retrieval is not None:
                 RETRIEVERS.target(retrieval.name)
+        try:
+            self.search = IndexConfig(**config.search)
+        except TypeError as error:
+            raise ConfigError(f"--search-opt: {error}") from None
         self.dataset = load_dataset(config.dataset, config.data_root, config.dataset_options)
         self.workspace = workspace_for(self.dataset, config.output_root)
         self.run_dir = config.output_root / self.dataset.name / (config.run_name or config.default_run_name())
@@ -137,7 +148,8 @@ class Pipeline:
         path_of = {}
         for model in {id(retriever): retriever, id(db_retriever): db_retriever}.values():
             identity = model.identity()
-            path_of[id(model)] = self.workspace / f"global-{slug(identity['name'])}-{stable_hash(identity)}.h5"
+            label = slug(str(identity.get("name", type(model).__name__)))
+            path_of[id(model)] = self.workspace / f"global-{label}-{stable_hash(identity)}.h5"
         db_path = path_of[id(db_retriever)]
         computed = extract_global_descriptors(db_retriever, dataset.image_root, database, db_path,
                                               description="global descriptors (database)")
@@ -150,7 +162,7 @@ class Pipeline:
         for model in {id(m): m for m in query_models.values()}.values():
             names = [n for n in queries if query_models[n] is model]
             pairs += retrieval_pairs(names, database, path_of[id(model)], db_path, config.num_pairs,
-                                     dataset.retrieval_group)
+                                     dataset.retrieval_group, self.search)
         order = {name: i for i, name in enumerate(queries)}
         pairs.sort(key=lambda pair: order[pair[0]])  # stable: rank order kept per query
         identities = {"retrieval": retriever.identity(),

@@ -26,6 +26,8 @@ def add_component_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where datasets live (default $NOCVL_DATA_ROOT or datasets/)")
     parser.add_argument("--dataset-opt", action="append", metavar="KEY=VALUE",
                         help="dataset option, repeatable (e.g. scale=0.5 for the synthetic city)")
+    parser.add_argument("--search-opt", action="append", metavar="KEY=VALUE",
+                        help="nearest-neighbour search, e.g. kind=ivf nprobe=32 (default exact)")
     parser.add_argument("--out", type=Path, default=Path("outputs"), help="output root (default outputs/)")
 
 
@@ -84,6 +86,7 @@ def build_config(args: argparse.Namespace):
         features=component(args.features, args.feature_opt, "--feature-opt"),
         matcher=component(args.matcher, args.matcher_opt, "--matcher-opt"),
         dataset_options=parse_options(args.dataset_opt, "--dataset-opt"),
+        search=parse_options(args.search_opt, "--search-opt"),
         localization=LocalizationConfig(ransac_max_error=args.ransac_max_error,
                                         covisibility_clustering=args.covisibility_clustering, seed=args.seed),
         top_n=top_n, num_pairs=args.num_pairs, output_root=args.out, data_root=args.data_root,

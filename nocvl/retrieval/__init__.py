@@ -7,6 +7,11 @@ RETRIEVERS = Registry(
     kind="retrieval",
     builtin={
         "vlad": "nocvl.retrieval.vlad:VladRetriever",
+        "cosplace": "nocvl.retrieval.geoloc:cosplace",
+        "eigenplaces": "nocvl.retrieval.geoloc:eigenplaces",
+        "nocplace": "nocvl.retrieval.geoloc:nocplace",
+        "pairs-file": "nocvl.retrieval.files:PairsFileRetriever",
+        "descriptors": "nocvl.retrieval.files:DescriptorsRetriever",
     },
     entry_point_group="nocvl.retrievers",
 )

@@ -27,7 +27,8 @@ class GlobalRetriever(Protocol):
 
     def identity(self) -> dict[str, Any]:
         """Everything the descriptors depend on (architecture, dim, pre-processing,
-        weights' sha256, learned vocabulary): the cache key. Valid after ``prepare``."""
+        weights' sha256, learned vocabulary): the cache key. Valid after ``prepare``.
+        Its ``"name"`` entry labels the cache files and the leaderboard rows."""
 
     def describe(self, images: list[np.ndarray]) -> np.ndarray:
         """(B, dim) float32, each row of unit L2 norm; images are RGB uint8 (H, W, 3)."""

@@ -8,15 +8,13 @@ from typing import Callable, Sequence
 import faiss
 import numpy as np
 
-from ..io.h5 import GLOBAL_DESCRIPTOR, open_for_reading
+from ..io.h5 import open_for_reading
+from .index import IndexConfig, read_rows, search_h5
 
 
 def read_descriptors(path: Path, names: Sequence[str]) -> np.ndarray:
     with open_for_reading(path, "global descriptors") as handle:
-        missing = [name for name in names if name not in handle]
-        if missing:
-            raise KeyError(f"{path} has no global descriptor for {missing[0]} (and {len(missing) - 1} more)")
-        return np.stack([handle[name][GLOBAL_DESCRIPTOR][()] for name in names]).astype(np.float32)
+        return read_rows(handle, names, range(len(names)))
 
 
 def top_n(
@@ -35,11 +33,13 @@ def retrieval_pairs(
     db_descriptors_path: Path,
     n: int,
     group_of: Callable[[str], str] | None = None,
+    index: IndexConfig = IndexConfig(),
 ) -> list[tuple[str, str]]:
     """(query, db) pairs, the ``n`` best per query in rank order.
 
     With ``group_of``, each query searches only the database images of its own group
-    (e.g. the same RobotCar camera).
+    (e.g. the same RobotCar camera). The database is read in chunks; ``index`` picks
+    exact search (default) or an IVF / HNSW index for large databases.
     """
     groups: dict[str, tuple[list[str], list[str]]] = {}
     for name in query_names:
@@ -52,10 +52,8 @@ def retrieval_pairs(
     for queries, database in groups.values():
         if not database:
             continue
-        _, indices = top_n(
-            read_descriptors(query_descriptors_path, queries),
-            read_descriptors(db_descriptors_path, database), n,
-        )
+        _, indices = search_h5(read_descriptors(query_descriptors_path, queries),
+                               db_descriptors_path, database, n, index)
         for query, row in zip(queries, indices):
             ranked[query] = [database[i] for i in row if i >= 0]
     return [(query, db) for query in query_names for db in ranked.get(query, [])]

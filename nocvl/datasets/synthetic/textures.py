@@ -129,7 +129,7 @@ def fit_text(image: np.ndarray, text: str, box: tuple[int, int, int, int], color
 
 
 def finish(image: np.ndarray, ppm: float, rng: np.random.Generator, dirt: float,
-           speckle: float = 0.25) -> np.ndarray:
+           speckle: float = 0.0) -> np.ndarray:
     """Weathering at metre and decimetre scales, speckles of a few centimetres (grit,
     chips: what makes one patch of a regular pattern unlike the next) and fine grain."""
     shape = image.shape[:2]
@@ -139,7 +139,7 @@ def finish(image: np.ndarray, ppm: float, rng: np.random.Generator, dirt: float,
     impulses[rng.integers(0, shape[0], count), rng.integers(0, shape[1], count)] = \
         rng.uniform(-1, 1, count).astype(np.float32)
     shade += speckle * 4 * cv2.GaussianBlur(impulses, (0, 0), max(0.8, 0.02 * ppm))
-    grain = rng.standard_normal(shape, dtype=np.float32) * 5.0
+    grain = rng.standard_normal(shape, dtype=np.float32) * 2.0
     out = image.astype(np.float32) * shade[..., None] + grain[..., None]
     return np.clip(out, 0, 255).astype(np.uint8)
 
@@ -249,27 +249,35 @@ def window_light(style: FacadeStyle, rng: np.random.Generator) -> np.ndarray:
 
 def draw_window(albedo: np.ndarray, emissive: np.ndarray, centre_x: float, bottom_y: float,
                 style: FacadeStyle, ppm: float, lit: bool, rng: np.random.Generator) -> None:
-    """A window whose sill is at pixel row ``bottom_y``."""
-    ww, wh = (s * ppm * rng.uniform(0.97, 1.03) for s in style.window_size)
+    """A window whose sill is at pixel row ``bottom_y``; one in four was renovated (its
+    own size and frame colour), and shutters may be closed."""
+    renovated = rng.random() < 0.25
+    jitter = 0.1 if renovated else 0.03
+    ww, wh = (s * ppm * rng.uniform(1 - jitter, 1 + jitter) for s in style.window_size)
     x0, x1 = int(centre_x - ww / 2), int(centre_x + ww / 2)
     y1 = int(bottom_y)
     y0 = int(bottom_y - wh)
-    frame = max(2, int(0.07 * ppm))
+    border = max(2, int(0.07 * ppm))
     if style.surrounds:
         pad = int(0.15 * ppm)
         cv2.rectangle(albedo, (x0 - pad, y0 - pad), (x1 + pad, y1), to_u8(style.trim), -1)
         cv2.rectangle(albedo, (x0 - pad, y0 - pad), (x1 + pad, y0 - pad + max(1, pad // 2)),
                       to_u8(style.trim * 0.8), -1)
+    closed = style.shutters and rng.random() < 0.25
     if style.shutters:
         shutter = hsv(rng.uniform(0.2, 0.45), 0.5, rng.uniform(0.25, 0.5)) if rng.random() < 0.7 else style.frame
         half = (x1 - x0) // 2
-        for sx0 in (x0 - half - 2, x1 + 2):
+        for sx0 in ((x0, x0 + half) if closed else (x0 - half - 2, x1 + 2)):
             cv2.rectangle(albedo, (sx0, y0), (sx0 + half, y1), to_u8(shutter), -1)
+            cv2.rectangle(albedo, (sx0, y0), (sx0 + half, y1), to_u8(shutter * 0.6), 1)
             for y in range(y0 + 3, y1, 4):
                 cv2.line(albedo, (sx0 + 1, y), (sx0 + half - 1, y), to_u8(shutter * 0.7), 1)
-    frame_color = to_u8(style.frame * rng.uniform(0.85, 1.15))
+    if closed:
+        return
+    frame = hsv(rng.random(), rng.uniform(0, 0.5), rng.choice([0.15, 0.9])) if renovated else style.frame
+    frame_color = to_u8(frame * rng.uniform(0.85, 1.15))
     cv2.rectangle(albedo, (x0, y0), (x1, y1), frame_color, -1)
-    draw_glass(albedo, emissive, (x0 + frame, y0 + frame, x1 - frame, y1 - frame), lit,
+    draw_glass(albedo, emissive, (x0 + border, y0 + border, x1 - border, y1 - border), lit,
                window_light(style, rng), rng)
     bar = max(1, int(0.045 * ppm))
     columns = int(rng.choice([1, 2, 2, 3]))  # glazing bars differ from window to window
@@ -466,7 +474,7 @@ def facade_texture(surface: Surface, ppm: float, rng: np.random.Generator) -> tu
     if rng.random() < 0.5:  # a drainpipe at one end
         x = int(rng.choice([0.15, surface.width - 0.3]) * ppm)
         cv2.rectangle(albedo, (x, 0), (x + int(0.1 * ppm), h), to_u8(hsv(0, 0, rng.uniform(0.25, 0.5))), -1)
-    draw_stains(albedo, ppm, rng, int(surface.width * surface.height / 3))
+    pass
     return finish(albedo, ppm, rng, dirt=0.1), emissive
 
 
@@ -477,7 +485,7 @@ def paving(shape: tuple[int, int], ppm: float, color: np.ndarray, slab: tuple[fl
            rng: np.random.Generator) -> np.ndarray:
     """Slabs with dark joints, (H, W, 3) float."""
     value, edge = cells(shape, slab[0] * ppm, slab[1] * ppm, float(rng.choice([0.0, 0.5])), rng)
-    tint = (0.72 + 0.5 * value) * (1 - 0.3 * np.clip(1.3 - edge, 0, 1))
+    tint = (0.72 + 0.5 * value) * (1 - 0.18 * np.clip(1.3 - edge, 0, 1))
     return color[None, None, :] * tint[..., None]
 
 
@@ -548,7 +556,7 @@ def square_texture(surface: Surface, ppm: float, rng: np.random.Generator) -> np
     draw_stains(image, ppm, rng, 400)
     draw_manholes(image, ppm, rng, 8)
     draw_litter(image, rng, 3000)
-    return finish(image, ppm, rng, dirt=0.09, speckle=0.35)
+    return finish(image, ppm, rng, dirt=0.09, speckle=0.0)
 
 
 def street_texture(surface: Surface, ppm: float, rng: np.random.Generator) -> np.ndarray:
@@ -598,7 +606,7 @@ def street_texture(surface: Surface, ppm: float, rng: np.random.Generator) -> np
     draw_stains(image, ppm, rng, int(surface.width * 6))
     draw_manholes(image, ppm, rng, int(surface.width / 12) + 1)
     draw_litter(image, rng, int(surface.width * 40))
-    return finish(image, ppm, rng, dirt=0.08, speckle=0.35)
+    return finish(image, ppm, rng, dirt=0.08, speckle=0.0)
 
 
 def surface_texture(surface: Surface, facade_ppm: float, ground_ppm: float,

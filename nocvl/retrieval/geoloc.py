@@ -1,0 +1,303 @@
+"""CosPlace / EigenPlaces / NocPlace global descriptors, loading the published checkpoints.
+
+The three projects share one network (Berton et al., CVPR 2022 and ICCV 2023; Liu et
+al. 2024): a torchvision trunk, then ``L2Norm → GeM → Flatten → Linear → L2Norm``; only
+the training differs. Checkpoints are raw ``state_dict`` files whose keys are
+``backbone.*`` and ``aggregation.{1.p, 3.weight, 3.bias}``; the modules below are named so
+that they load with ``strict=True``.
+
+Weights are never downloaded: a missing file is one error that names the file, the
+release URL and where to put it. Descriptors are cached under :meth:`identity`, which
+holds the weights' sha256, never under a name alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..errors import ConfigError, MissingFileError, NocvlError
+from ..features.base import resize_max
+from ..weights import checkpoint_dir, sha256_of
+from .backbones import RESNET_BLOCKS, canonical_backbone, geoloc_backbone
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+class CheckpointError(NocvlError):
+    """A weights file that cannot be read or does not fit the network."""
+
+
+class L2Norm(nn.Module):
+    def __init__(self, dim: int = 1):
+        super().__init__()
+        self.dim = dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.normalize(x, p=2.0, dim=self.dim)
+
+
+class GeM(nn.Module):
+    """Generalised-mean pooling (Radenović et al. 2018) with a learnable exponent ``p``."""
+
+    def __init__(self, p: float = 3.0, eps: float = 1e-6):
+        super().__init__()
+        self.p = nn.Parameter(torch.ones(1) * p)
+        self.eps = eps
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.avg_pool2d(x.clamp(min=self.eps).pow(self.p), (x.size(-2), x.size(-1))).pow(1.0 / self.p)
+
+
+class Flatten(nn.Module):
+    """(B, C, 1, 1) → (B, C)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x[:, :, 0, 0]
+
+
+class GeoLocalizationNet(nn.Module):
+    """The CosPlace-family network; attribute names fix the checkpoint keys."""
+
+    def __init__(self, backbone: str, dim: int):
+        super().__init__()
+        self.backbone, channels = geoloc_backbone(backbone)
+        self.aggregation = nn.Sequential(L2Norm(), GeM(), Flatten(), nn.Linear(channels, dim), L2Norm())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.aggregation(self.backbone(x))
+
+
+@dataclass(frozen=True)
+class Family:
+    """A project that publishes (or does not publish) weights for the network."""
+
+    name: str
+    url_template: str | None  # "{backbone}" and "{dim}" are filled in
+    published: Mapping[str, tuple[int, ...]]  # backbone → dims with a release asset
+    without_release: str = ""  # what to do when the project publishes nothing
+
+    def filename(self, backbone: str, dim: int) -> str:
+        return f"{backbone}_{dim}_{self.name}.pth"
+
+
+# Release assets as listed in each project's hubconf.py (v1.0 releases).
+COSPLACE = Family(
+    "cosplace",
+    "https://github.com/gmberton/CosPlace/releases/download/v1.0/{backbone}_{dim}_cosplace.pth",
+    {
+        "VGG16": (64, 128, 256, 512),
+        "ResNet18": (32, 64, 128, 256, 512),
+        "ResNet50": (32, 64, 128, 256, 512, 1024, 2048),
+        "ResNet101": (32, 64, 128, 256, 512, 1024, 2048),
+        "ResNet152": (32, 64, 128, 256, 512, 1024, 2048),
+    },
+)
+EIGENPLACES = Family(
+    "eigenplaces",
+    "https://github.com/gmberton/EigenPlaces/releases/download/v1.0/{backbone}_{dim}_eigenplaces.pth",
+    {
+        "VGG16": (512,),
+        "ResNet18": (256, 512),
+        "ResNet50": (128, 256, 512, 1024, 2048),
+        "ResNet101": (128, 256, 512, 1024, 2048),
+    },
+)
+NOCPLACE = Family(
+    "nocplace", None, {},
+    without_release=(
+        "NocPlace publishes no weights: train with NocPlace's train.py (it writes best_model.pth, "
+        "fine-tuned from {backbone}_{dim}_cosplace.pth) and pass it with --weights PATH"
+    ),
+)
+
+
+def resolve_weights(family: Family, backbone: str, dim: int, weights: str | None) -> Path:
+    """The weights file to load: ``weights`` if given, else the cached release asset."""
+    if weights:
+        path = Path(weights).expanduser()
+        if not path.is_file():
+            raise MissingFileError(path, "check the --weights path (a state dict saved with torch.save)")
+        return path
+    cached = checkpoint_dir() / family.filename(backbone, dim)  # where torch.hub would put it
+    if cached.is_file():
+        return cached
+    raise MissingFileError(cached, missing_weights_fix(family, backbone, dim, cached))
+
+
+def missing_weights_fix(family: Family, backbone: str, dim: int, cached: Path) -> str:
+    if family.url_template is None:
+        return family.without_release.format(backbone=backbone, dim=dim) + f", or put it at {cached}"
+    if dim not in family.published.get(backbone, ()):
+        offered = ", ".join(f"{name} {list(dims)}" for name, dims in family.published.items())
+        return (f"{family.name} publishes no {backbone} weights with dim {dim} (published: {offered}); "
+                "pick a published backbone/dim with --retrieval-opt, or pass your own --weights PATH")
+    url = family.url_template.format(backbone=backbone, dim=dim)
+    return (f"nocvl does not download: fetch {url} on a machine with network access and put it at "
+            f"{cached}, or pass --weights PATH")
+
+
+def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
+    """A raw state dict, or the ``model_state_dict`` of a NocPlace/CosPlace training checkpoint."""
+    try:
+        loaded = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises many types for a corrupt or foreign file
+        raise CheckpointError(
+            f"{path}: cannot be read as a torch state dict ({type(error).__name__}: {error}). "
+            "Fix: pass a file written by torch.save(model.state_dict(), path)"
+        ) from None
+    if isinstance(loaded, Mapping) and "model_state_dict" in loaded:
+        loaded = loaded["model_state_dict"]
+    if not isinstance(loaded, Mapping) or not all(isinstance(v, torch.Tensor) for v in loaded.values()):
+        raise CheckpointError(f"{path}: holds no state dict of tensors. Fix: save model.state_dict()")
+    return dict(loaded)
+
+
+def guess_architecture(state: Mapping[str, torch.Tensor]) -> str | None:
+    """'backbone=ResNet18 dim=256' read off a CosPlace-family state dict, when it is one."""
+    head = state.get("aggregation.3.weight")
+    if head is None or head.ndim != 2:
+        return None
+    if "backbone.28.weight" in state:
+        return f"backbone=VGG16 dim={head.shape[0]}"
+    layer3_blocks = len({key.split(".")[2] for key in state if key.startswith("backbone.6.")})
+    bottleneck = any(key.startswith("backbone.4.0.conv3.") for key in state)
+    for name, (block, layers) in RESNET_BLOCKS.items():
+        if layers[2] == layer3_blocks and (block.expansion == 4) == bottleneck:
+            return f"backbone={name} dim={head.shape[0]}"
+    return None
+
+
+def _listing(keys: list[str], limit: int = 3) -> str:
+    shown = ", ".join(keys[:limit])
+    return shown + (f" (+{len(keys) - limit} more)" if len(keys) > limit else "")
+
+
+def check_state_dict(model: nn.Module, state: Mapping[str, torch.Tensor], path: Path, what: str) -> None:
+    """Raise one clear error when ``state`` does not load into ``model`` with strict=True."""
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(set(state) - set(expected))
+    mismatched = [key for key in expected if key in state and state[key].shape != expected[key].shape]
+    if not (missing or unexpected or mismatched):
+        return
+    problems = []
+    if missing:
+        problems.append(f"missing keys {_listing(missing)}")
+    if unexpected:
+        problems.append(f"unexpected keys {_listing(unexpected)}")
+    if mismatched:
+        key = mismatched[0]
+        problems.append(f"{key} has shape {tuple(state[key].shape)}, expected {tuple(expected[key].shape)}")
+    guess = guess_architecture(state)
+    fix = (f"the file looks like {guess}: pass --retrieval-opt with those values" if guess else
+           "pass a state dict of the CosPlace-family network (keys backbone.*, aggregation.1.p, "
+           "aggregation.3.weight, aggregation.3.bias)")
+    raise CheckpointError(f"{path} does not fit {what}: {'; '.join(problems)}. Fix: {fix}")
+
+
+@dataclass(frozen=True)
+class GeoLocConfig:
+    backbone: str = "ResNet50"  # NocPlace fine-tunes ResNet50_512_cosplace, so PDC pairs match
+    dim: int = 512
+    weights: str | None = None  # state dict path; default: the release asset in the torch cache
+    random_init: bool = False  # tests and toy runs only: seeded random weights, said in identity
+    seed: int = 0  # of random_init
+    resize_max: int | None = None  # longer image side; None = native resolution, as CosPlace tests
+    batch_size: int = 8  # images of equal size per forward pass
+
+
+def build_config(options: Mapping[str, Any], family: str) -> GeoLocConfig:
+    valid = [f.name for f in fields(GeoLocConfig)]
+    unknown = sorted(set(options) - set(valid))
+    if unknown:
+        raise ConfigError(f"{family}: unknown option(s) {', '.join(unknown)}; valid options: {', '.join(valid)}")
+    config = GeoLocConfig(**options)
+    if config.random_init and config.weights:
+        raise ConfigError(f"{family}: give either weights=PATH or random_init=true, not both")
+    return GeoLocConfig(**{**asdict(config), "backbone": canonical_backbone(config.backbone),
+                           "dim": int(config.dim)})
+
+
+class GeoLocRetriever:
+    """A :class:`~nocvl.retrieval.base.GlobalRetriever` for one CosPlace-family model."""
+
+    def __init__(self, family: Family, **options: Any):
+        self.family = family
+        self.config = build_config(options, family.name)
+        self.dim = self.config.dim
+        with torch.random.fork_rng():  # seeded initialisation, global RNG untouched
+            torch.manual_seed(self.config.seed)
+            self.network = GeoLocalizationNet(self.config.backbone, self.dim)
+        if self.config.random_init:
+            self.weights_path: Path | None = None
+            self.weights_sha256: str | None = None
+        else:
+            self.weights_path = resolve_weights(family, self.config.backbone, self.dim, self.config.weights)
+            state = read_state_dict(self.weights_path)
+            check_state_dict(self.network, state, self.weights_path,
+                             f"{family.name} backbone={self.config.backbone} dim={self.dim}")
+            self.network.load_state_dict(state, strict=True)
+            self.weights_sha256 = sha256_of(self.weights_path)
+        self.network.eval()
+        self._mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+        self._std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+
+    def prepare(self, image_root: Path, database: list[str], workdir: Path) -> None:
+        """Nothing to learn: the network is pretrained."""
+
+    def identity(self) -> dict[str, Any]:
+        weights = ({"weights": "random-init", "seed": self.config.seed} if self.config.random_init
+                   else {"weights_sha256": self.weights_sha256})
+        return {
+            "name": self.family.name,  # readable; the descriptors depend on what follows
+            "architecture": "GeoLocalizationNet: backbone + L2Norm, GeM, Linear, L2Norm",
+            "backbone": self.config.backbone,
+            "dim": self.dim,
+            "preprocessing": {"color": "RGB", "mean": IMAGENET_MEAN, "std": IMAGENET_STD,
+                              "resize_max": self.config.resize_max, "interpolation": "area"},
+            **weights,
+        }
+
+    def to_tensor(self, images: list[np.ndarray]) -> torch.Tensor:
+        """Same-size RGB uint8 images → a normalised (B, 3, H, W) float batch."""
+        batch = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float().div_(255.0)
+        return (batch - self._mean) / self._std
+
+    def describe(self, images: list[np.ndarray]) -> np.ndarray:
+        """Batches images of equal size together; every descriptor comes from its own
+        image at its own resolution (no padding, no cropping)."""
+        resized = [resize_max(image, self.config.resize_max)[0] for image in images]
+        by_size: dict[tuple[int, ...], list[int]] = {}
+        for index, image in enumerate(resized):
+            by_size.setdefault(image.shape, []).append(index)
+        output = np.zeros((len(images), self.dim), np.float32)
+        with torch.inference_mode():
+            for indices in by_size.values():
+                for start in range(0, len(indices), self.config.batch_size):
+                    chunk = indices[start:start + self.config.batch_size]
+                    descriptors = self.network(self.to_tensor([resized[i] for i in chunk]))
+                    output[chunk] = descriptors.numpy()
+        return output
+
+
+def cosplace(**options: Any) -> GeoLocRetriever:
+    """CosPlace (CVPR 2022) weights: release assets ``{backbone}_{dim}_cosplace.pth``."""
+    return GeoLocRetriever(COSPLACE, **options)
+
+
+def eigenplaces(**options: Any) -> GeoLocRetriever:
+    """EigenPlaces (ICCV 2023) weights: release assets ``{backbone}_{dim}_eigenplaces.pth``."""
+    return GeoLocRetriever(EIGENPLACES, **options)
+
+
+def nocplace(**options: Any) -> GeoLocRetriever:
+    """NocPlace (night fine-tuned CosPlace): a user-supplied state dict (``weights=PATH``)."""
+    return GeoLocRetriever(NOCPLACE, **options)
