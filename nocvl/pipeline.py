@@ -234,7 +234,8 @@ class Pipeline:
         manifest = {"image_root": str(dataset.image_root.resolve()), "pairs": str(self.run_dir / pairs_name),
                     **{k: str(v.resolve()) for k, v in paths.items()}}
         write_json(self.run_dir / "manifest.json", manifest)
-        run_key = stable_hash([record, manifest, {k: v.stat().st_mtime_ns for k, v in paths.items()}])
+        # Cached inputs are immutable under their config-hash names, so config + pairs decide.
+        run_key = stable_hash([record, manifest, pairs])
         metrics_path = self.run_dir / "metrics.json"
         if metrics_path.exists() and json.loads(metrics_path.read_text()).get("run_key") == run_key:
             self.step("localization", 0, len(dataset.queries))
@@ -358,6 +359,9 @@ def format_table(metrics: dict[str, Any]) -> str:
     lines = [f"{metrics['dataset']} — {metrics['run']}"]
     splits = sorted({s for rows in metrics["localization"].values() for s in rows},
                     key=lambda s: (s == "all", s))
+    if not splits:
+        tops = ", ".join(f"results_top{top[3:]}.txt" for top in metrics["localization"]) or "the results files"
+        lines.append(f"no ground truth for {metrics['dataset']}: submit {tops} to the benchmark server")
     lines.append(f"{'split':<10} {'queries':>7}  {'':<8} {head}")
     for split in splits:
         for top, rows in metrics["localization"].items():

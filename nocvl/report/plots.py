@@ -1,0 +1,123 @@
+"""PNG plots: cumulative error distributions with the thresholds marked, and recall@N curves.
+
+Figures are built on a bare ``matplotlib.figure.Figure`` (Agg canvas, no pyplot state),
+so plotting works headless and never leaks figures; PNGs are written atomically.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from ..io.atomic import atomic_path
+from .leaderboard import Leaderboard, load_run, query_errors, read_query_log, threshold_label
+
+ErrorSamples = tuple[np.ndarray, np.ndarray]  # (position m, rotation °) per query; inf = not localized
+
+
+def _save(figure, path: Path) -> Path:
+    with atomic_path(path) as temporary:
+        figure.savefig(temporary, format="png", dpi=100, metadata={"Software": None})
+    return path
+
+
+def _new_figure(width: float, height: float, columns: int):
+    """Fixed margins rather than tight_layout: its extra draw pass doubled the time per plot."""
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(width, height))
+    figure.subplots_adjust(left=0.75 / width, right=1 - 0.2 / width, bottom=0.55 / height, top=1 - 0.6 / height,
+                           wspace=0.25)
+    return figure, [figure.add_subplot(1, columns, i + 1) for i in range(columns)]
+
+
+def cdf(errors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted finite errors, % of all queries at or below each): a curve that stops short
+    of 100 % by the share of queries that were not localized."""
+    finite = np.sort(errors[np.isfinite(errors)])
+    return finite, 100.0 * np.arange(1, len(finite) + 1) / max(len(errors), 1)
+
+
+def error_cdf_plot(
+    curves: Mapping[str, ErrorSamples], thresholds: Sequence[Sequence[float]], title: str, path: Path
+) -> Path:
+    """Position and rotation error CDFs, one curve per label, thresholds as dashed lines."""
+    figure, axes = _new_figure(10, 3.8, 2)
+    for axis, index, unit in ((axes[0], 0, "position error [m]"), (axes[1], 1, "rotation error [°]")):
+        limits = [float(t[index]) for t in thresholds]
+        for label, samples in curves.items():
+            x, y = cdf(samples[index])
+            axis.step(np.concatenate([[min(limits) / 100], x]), np.concatenate([[0.0], y]),
+                      where="post", label=f"{label} (n={len(samples[index])})")
+        for limit in limits:
+            axis.axvline(limit, color="grey", linestyle="--", linewidth=0.8)
+            axis.text(limit, 101, f"{limit:g}", ha="center", va="bottom", fontsize=8, color="grey")
+        axis.set_xscale("log")
+        axis.set_xlim(min(limits) / 100, max(limits) * 10)
+        axis.set_ylim(0, 100)
+        axis.set_xlabel(unit)
+        axis.set_ylabel("queries within [%]")
+        axis.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="upper left")  # a CDF leaves the upper left empty
+    figure.suptitle(title, fontsize=10)
+    return _save(figure, path)
+
+
+def recall_plot(curves: Mapping[str, tuple[Sequence[int], Sequence[float]]], title: str, path: Path) -> Path:
+    """Recall@N (%) against N, one curve per label."""
+    figure, (axis,) = _new_figure(5.5, 3.8, 1)
+    ticks: set[int] = set()
+    for label, (ns, recalls) in curves.items():
+        axis.plot(list(ns), list(recalls), marker="o", markersize=3, label=label)
+        ticks |= set(ns) if len(ns) <= 10 else {n for n in ns if n in (1, 2, 5, 10, 20, 50, 100)}
+    axis.set_xscale("log")
+    axis.set_xticks(sorted(ticks), [str(n) for n in sorted(ticks)])
+    axis.minorticks_off()
+    axis.set_ylim(0, 100)
+    axis.set_xlabel("N (retrieved database images)")
+    axis.set_ylabel("recall@N [%]")
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=8, loc="lower right")  # recall is high at large N
+    axis.set_title(title, fontsize=10)
+    return _save(figure, path)
+
+
+def _slug(text: str) -> str:
+    return "".join(char if char.isalnum() or char in "-_." else "_" for char in text)
+
+
+def leaderboard_plots(board: Leaderboard, output_dir: Path) -> list[Path]:
+    """Per dataset split: error CDFs of every method per top-k (from the runs' query logs;
+    methods without logs are left out), or recall@N curves; returns the PNGs written."""
+    written: list[Path] = []
+    cells = list(dict.fromkeys(column[:3] for column in board.values.columns))
+    if board.kind == "recall":
+        for dataset, split in dict.fromkeys(cell[:2] for cell in cells):
+            curves = {}
+            columns = [column for column in board.values.columns if column[:2] == (dataset, split)]
+            for method in board.values.index:
+                series = board.values.loc[method, columns].dropna()
+                if len(series):
+                    ns = [int(column[2].removeprefix("R@")) for column in series.index]
+                    curves[board.method_name(method)] = (ns, list(series))
+            path = output_dir / f"recall_{_slug(dataset)}_{_slug(split)}.png"
+            written.append(recall_plot(curves, f"{dataset} · {split}: retrieval recall@N", path))
+        return written
+    for dataset, split, group in cells:
+        top = int(group.removeprefix("top-"))
+        curves, thresholds = {}, None
+        for method in board.values.index:
+            run_path = board.runs.at[method, dataset]
+            entries = read_query_log(Path(run_path), top) if run_path else []
+            samples = query_errors(entries, split)
+            if len(samples[0]):
+                curves[board.method_name(method)] = samples
+                thresholds = load_run(run_path).metrics["thresholds"]
+        if curves:
+            path = output_dir / f"errors_{_slug(dataset)}_{_slug(split)}_top{top}.png"
+            limits = ", ".join(map(threshold_label, thresholds))
+            title = f"{dataset} · {split} · localized from the top-{top}; thresholds {limits}"
+            written.append(error_cdf_plot(curves, thresholds, title, path))
+    return written
