@@ -84,7 +84,7 @@ class RunConfig:
     search: dict[str, Any] = field(default_factory=dict)  # nocvl.retrieval.index.IndexConfig options
     top_n: tuple[int, ...] = (1, 5, 10)
     num_pairs: int = 50
-    reference_pairs: int = 20  # covisible database pairs per image for re-triangulation
+    reference_pairs: int = 10  # covisible database pairs per image for re-triangulation
     output_root: Path = Path("outputs")
     pairs_root: Path = Path("pairs")  # retrieval pairs are also written here, for reuse
     data_root: Path = Path("datasets")

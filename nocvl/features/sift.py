@@ -19,7 +19,7 @@ def root_sift(descriptors: np.ndarray, eps: float = 1e-8) -> np.ndarray:
 
 @dataclass(frozen=True)
 class SiftConfig:
-    max_keypoints: int = 4096
+    max_keypoints: int = 2048  # plenty at the benchmarks' 640-1024 px; mutual NN cost grows with N²
     resize_max: int | None = 1600
     root: bool = True  # RootSIFT descriptors (unit L2 norm)
     contrast_threshold: float = 0.02

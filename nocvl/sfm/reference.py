@@ -31,6 +31,6 @@ def build_synthetic_reference(root: Path) -> None:
     with tempfile.TemporaryDirectory(prefix="nocvl-reference-") as scratch:
         features = Path(scratch) / "features.h5"
         matches = Path(scratch) / "matches.h5"
-        extract_features(SiftExtractor(max_keypoints=4096), image_root, names, features)
+        extract_features(SiftExtractor(), image_root, names, features)
         match_pairs(MutualNNMatcher(), features, pairs, matches)
         triangulate_reference(poses, image_root, features, matches, pairs, models / "synthetic")

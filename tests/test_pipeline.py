@@ -1,0 +1,97 @@
+"""End to end on a small synthetic city: success rates, caching, determinism, resuming."""
+
+import json
+
+import pytest
+
+from nocvl.config import RunConfig
+from nocvl.features.base import extract_features
+from nocvl.features.sift import SiftExtractor
+from nocvl.io.h5 import KEYPOINTS, stored_keys
+from nocvl.pipeline import Pipeline, format_table
+
+SCALE = 0.3
+
+
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pipeline")
+    config = RunConfig(dataset="synthetic", dataset_options={"scale": SCALE}, num_pairs=20,
+                       output_root=root / "outputs", data_root=root / "data", pairs_root=root / "pairs")
+    return config, Pipeline(config, log=lambda line: None).run()
+
+
+@pytest.mark.slow
+def test_day_queries_localize_and_night_is_harder(first_run):
+    _, result = first_run
+    metrics = result.metrics
+    day = metrics["localization"]["top10"]["day"]
+    night = metrics["localization"]["top10"]["night"]
+    assert day["num_queries"] >= 10
+    assert day["success"][0] >= 80.0  # (0.25 m, 2°) from the top-10
+    assert night["success"][2] <= day["success"][2]
+    assert metrics["retrieval"]["day"]["recall"]["10"] >= metrics["retrieval"]["day"]["recall"]["1"]
+    table = format_table(metrics)
+    assert "top10" in table and "night" in table
+
+
+@pytest.mark.slow
+def test_run_writes_documented_outputs(first_run):
+    config, result = first_run
+    run_dir = result.run_dir
+    for name in ("config.json", "manifest.json", "metrics.json", "metrics.csv", "results_top1.txt",
+                 "results_top10.txt", "logs/top5.jsonl", "logs/retrieval.jsonl", "pairs-query-vlad20.txt"):
+        assert (run_dir / name).exists(), name
+    assert (config.pairs_root / "synthetic" / "pairs-query-vlad20.txt").exists()
+    log = [json.loads(line) for line in (run_dir / "logs" / "top10.jsonl").read_text().splitlines()]
+    assert {"query", "num_matches", "num_correspondences", "num_inliers", "time_s", "success"} <= set(log[0])
+    results = (run_dir / "results_top10.txt").read_text().splitlines()
+    assert len(results) == len(log)  # a line per query, failures with the top-1 fallback pose
+    assert all(len(line.split()) == 8 for line in results)
+
+
+@pytest.mark.slow
+def test_second_run_recomputes_nothing_and_results_repeat(first_run):
+    config, result = first_run
+    before = (result.run_dir / "results_top10.txt").read_bytes()
+    steps = Pipeline(config, log=lambda line: None).run().steps
+    assert all(step.endswith("cached") for step in steps), steps
+    (result.run_dir / "metrics.json").unlink()  # force localization again with the same seed
+    again = Pipeline(config, log=lambda line: None).run()
+    assert (again.run_dir / "results_top10.txt").read_bytes() == before
+
+
+@pytest.mark.slow
+def test_changed_configuration_needs_a_new_run_name(first_run):
+    from nocvl.errors import ConfigError
+
+    config, _ = first_run
+    changed = RunConfig(**{**config.__dict__, "num_pairs": 15, "run_name": "vlad+sift+mnn"})
+    with pytest.raises(ConfigError, match="another configuration"):
+        Pipeline(changed, log=lambda line: None).run()
+
+
+class InterruptingSift(SiftExtractor):
+    def __init__(self, stop_after: int):
+        super().__init__(max_keypoints=256)
+        self.left = stop_after
+
+    def extract(self, images):
+        if self.left <= 0:
+            raise KeyboardInterrupt
+        self.left -= len(images)
+        return super().extract(images)
+
+
+@pytest.mark.slow
+def test_interrupted_extraction_resumes_without_recomputing(first_run, tmp_path):
+    _, result = first_run
+    dataset = Pipeline(first_run[0], log=lambda line: None).dataset
+    names = list(dataset.database)[:12]
+    output = tmp_path / "features.h5"
+    with pytest.raises(KeyboardInterrupt):
+        extract_features(InterruptingSift(stop_after=5), dataset.image_root, names, output)
+    assert not output.exists()
+    computed = extract_features(SiftExtractor(max_keypoints=256), dataset.image_root, names, output)
+    assert computed == len(names) - 5
+    assert stored_keys(output, KEYPOINTS) == set(names)
