@@ -40,7 +40,7 @@ from .retrieval.base import extract_global_descriptors
 from .retrieval.index import IndexConfig
 from .retrieval.search import retrieval_pairs
 from .sfm.reconstruct import ensure_reference_model
-from .sfm.triangulate import TriangulationConfig, covisibility_pairs, triangulate_reference
+from .sfm.triangulate import TriangulationConfig, reference_pairs, triangulate_reference
 
 RECALL_NS = (1, 5, 10)
 
@@ -175,7 +175,7 @@ class Pipeline:
         features_id = self.extractor.identity()
         matcher_id = self.matcher.identity()
         pair_key = stable_hash([features_id, matcher_id])
-        reference_key = stable_hash([features_id, matcher_id, self.config.reference_pairs,
+        reference_key = stable_hash([features_id, matcher_id, "covisibility+poses", self.config.reference_pairs,
                                      canonical(TriangulationConfig()), str(self.dataset.reference_model)])
         return {
             "features": self.workspace / f"features-{slug(features_id['name'])}-{stable_hash(features_id)}.h5",
@@ -192,10 +192,7 @@ class Pipeline:
             self.step("reference model", 0, 1)
             return pycolmap.Reconstruction(str(paths["reference_model"]))
         original = pycolmap.Reconstruction(str(find_model_dir(self.dataset.reference_model)))
-        pairs = covisibility_pairs(original, self.config.reference_pairs)
-        if not pairs:
-            raise ConfigError(f"the reference model {self.dataset.reference_model} has no 3-D points to "
-                              "find covisible database pairs; give it a triangulated model")
+        pairs = reference_pairs(original, self.config.reference_pairs)
         self.step("database matches", match_pairs(self.matcher, paths["features"], pairs, paths["matches"]),
                   len(pairs))
         model = triangulate_reference(original, self.dataset.image_root, paths["features"],

@@ -75,3 +75,12 @@ def test_unlocalizable_query_falls_back_and_counts_as_miss(scene_files):
                                 LocalizationConfig(min_inliers=100000))
     assert result.fallback and not result.localized
     assert np.allclose(result.pose.R, scene.db_poses["db/0.jpg"].R)
+
+
+def test_reference_pairs_fall_back_to_poses_without_points():
+    from nocvl.sfm.triangulate import reference_pairs
+
+    scene = Scene()
+    pairs = reference_pairs(scene.reference(), 2)  # a poses-only model: no covisibility
+    assert len(pairs) == 2 * len(scene.db_poses)
+    assert ("db/0.jpg", "db/1.jpg") in pairs and ("db/4.jpg", "db/3.jpg") in pairs

@@ -17,7 +17,7 @@ from ..features.sift import SiftExtractor
 from ..io.text import read_pairs
 from ..matching.base import match_pairs
 from ..matching.mnn import MutualNNMatcher
-from .triangulate import triangulate_reference
+from .triangulate import pose_pairs, triangulate_reference
 
 
 def build_synthetic_reference(root: Path) -> None:
@@ -26,6 +26,8 @@ def build_synthetic_reference(root: Path) -> None:
     models = Path(root) / "3D-models"
     poses = pycolmap.Reconstruction(str(models / "poses"))
     pairs = read_pairs(models / "db_pairs.txt")
+    listed = {name for pair in pairs for name in pair}
+    pairs += pose_pairs(poses, 5, only={image.name for image in poses.images.values()} - listed)
     image_root = Path(root) / "images_upright"
     names = sorted(image.name for image in poses.images.values())
     with tempfile.TemporaryDirectory(prefix="nocvl-reference-") as scratch:

@@ -50,6 +50,36 @@ def covisibility_pairs(reference: pycolmap.Reconstruction, num_pairs: int) -> li
     return pairs
 
 
+def pose_pairs(
+    reference: pycolmap.Reconstruction, num_pairs: int, max_angle_deg: float = 60.0,
+    only: set[str] | None = None,
+) -> list[tuple[str, str]]:
+    """For each image (or each in ``only``), the ``num_pairs`` nearest cameras that look
+    within ``max_angle_deg`` of the same direction: overlap guessed from the known poses,
+    for images the model gives no covisible partner."""
+    images = [reference.image(i) for i in sorted(reference.reg_image_ids())]
+    centers = np.array([np.asarray(image.projection_center()) for image in images])
+    directions = np.array([np.asarray(image.viewing_direction()) for image in images])
+    cos_limit = np.cos(np.radians(max_angle_deg))
+    pairs = []
+    for index, image in enumerate(images):
+        if only is not None and image.name not in only:
+            continue
+        distance = np.linalg.norm(centers - centers[index], axis=1)
+        candidates = [j for j in np.argsort(distance, kind="stable")
+                      if j != index and directions[j] @ directions[index] >= cos_limit]
+        pairs += [(image.name, images[j].name) for j in candidates[:num_pairs]]
+    return pairs
+
+
+def reference_pairs(reference: pycolmap.Reconstruction, num_pairs: int) -> list[tuple[str, str]]:
+    """Covisible pairs, completed from the poses for images with too few partners."""
+    pairs = covisibility_pairs(reference, num_pairs)
+    partners = Counter(a for a, _ in pairs)
+    lacking = {image.name for image in reference.images.values() if partners[image.name] < num_pairs}
+    return pairs + pose_pairs(reference, num_pairs, only=lacking) if lacking else pairs
+
+
 def epipolar_errors(
     points0: np.ndarray, points1: np.ndarray,
     image0: pycolmap.Image, camera0: pycolmap.Camera,
