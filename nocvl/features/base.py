@@ -90,7 +90,8 @@ def extract_features(
 ) -> int:
     """Add the features of every image in ``names`` not yet in ``output``; returns the count."""
     with ResumableH5Writer(output, KEYPOINTS) as writer:
-        todo = [name for name in dict.fromkeys(names) if name not in writer.done()]
+        done = writer.done()
+        todo = [name for name in dict.fromkeys(names) if name not in done]
         if not todo:
             return 0
         batch_names: list[str] = []

@@ -44,7 +44,8 @@ def extract_global_descriptors(
 ) -> int:
     """Add descriptors of every image in ``names`` not yet in ``output``; returns the count."""
     with ResumableH5Writer(output, GLOBAL_DESCRIPTOR) as writer:
-        todo = [name for name in dict.fromkeys(names) if name not in writer.done()]
+        done = writer.done()
+        todo = [name for name in dict.fromkeys(names) if name not in done]
         batch: list[tuple[str, np.ndarray]] = []
 
         def flush() -> None:
