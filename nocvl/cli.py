@@ -21,6 +21,8 @@ COMMANDS = {
     "leaderboard": ("nocvl.commands.leaderboard", "tables of many runs (Markdown, LaTeX, CSV, HTML) and plots"),
     "report": ("nocvl.commands.report", "an offline HTML report of one run, failures first"),
     "weights": ("nocvl.commands.weights", "list, fetch and verify pretrained weight files (offline-safe)"),
+    "train": ("nocvl.commands.train", "train a CosPlace day model or NocPlace-fine-tune it for night (resumable)"),
+    "translate": ("nocvl.commands.translate", "translate day images to night style (CUT/NEG-CUT or photometric)"),
 }
 
 

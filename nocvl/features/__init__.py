@@ -6,6 +6,12 @@ EXTRACTORS = Registry(
     kind="features",
     builtin={
         "sift": "nocvl.features.sift:SiftExtractor",
+        "disk": "nocvl.features.learned:DiskExtractor",
+        "aliked-n16": "nocvl.features.learned:aliked_n16",
+        "aliked-n16rot": "nocvl.features.learned:aliked_n16rot",
+        "aliked-n32": "nocvl.features.learned:aliked_n32",
+        "aliked-t16": "nocvl.features.learned:aliked_t16",
+        "xfeat": "nocvl.features.learned:XFeatExtractor",
     },
     entry_point_group="nocvl.features",
 )

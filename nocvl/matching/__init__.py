@@ -6,6 +6,8 @@ MATCHERS = Registry(
     kind="matcher",
     builtin={
         "mnn": "nocvl.matching.mnn:MutualNNMatcher",
+        "lightglue": "nocvl.matching.lightglue:LightGlueMatcher",
+        "adalam": "nocvl.matching.adalam:AdalamMatcher",
     },
     entry_point_group="nocvl.matchers",
 )

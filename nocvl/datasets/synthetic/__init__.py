@@ -11,7 +11,7 @@ from pathlib import Path
 
 from ..base import Dataset
 
-VERSION = 1  # bump whenever the generator's output changes
+VERSION = 2  # bump whenever the generator's output changes
 
 
 def dataset_folder(data_root: Path, scale: float, seed: int) -> Path:

@@ -4,8 +4,8 @@ queries, and which views see the same façades.
 Co-visibility is measured on coarse renders of the scene geometry: façade pixels of one
 view become 3-D points that count as seen by another view when they project inside it,
 onto the same surface (so nothing occludes them), from a direction no more than
-``max_view_angle`` away and at a similar distance. That fraction decides both whether a query can be localized
-and which database images are paired for triangulation.
+``max_view_angle`` away and at a similar distance. That fraction decides both whether a
+query can be localized and which database images are paired for triangulation.
 """
 
 from __future__ import annotations
@@ -60,14 +60,15 @@ class Views:
 
 
 def coarse(scene: Scene, cameras: list[Camera], config: CaptureConfig) -> Views:
+    """The cameras at ``geometry_scale`` resolution with their rendered geometry."""
     small = [camera.scaled(config.geometry_scale) for camera in cameras]
     return Views(small, [rasterize(scene, camera) for camera in small])
 
 
 def db_cameras(scene: Scene, config: CaptureConfig, count: int) -> list[Camera]:
     """About ``count`` views: positions evenly spaced along the capture path, ``headings``
-    views each; the
-    heading set turns by half a step at every other position to cover all directions."""
+    views each; the heading set turns by half a step at every other position so that the
+    capture covers all directions."""
     positions = max(1, round(count / config.headings))
     lengths = np.array([np.linalg.norm(b - a) for a, b in scene.db_path])
     spacing = lengths.sum() / positions

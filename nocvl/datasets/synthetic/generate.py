@@ -9,9 +9,10 @@ ground_truth/{day,night}_time_queries_poses.txt   world→camera
 3D-models/db_pairs.txt                            co-visible database pairs
 generator.json                                    version, seed, scale, every parameter
 ```
-Everything is a function of (seed, scale): textures are seeded per surface and sensor
-noise per image, so the process pool's scheduling cannot change a byte. The folder is
-built under a temporary name and renamed into place when complete.
+Everything is a function of the seed, the scale and the configuration: textures are
+seeded per surface and sensor noise per image, so the process pool's scheduling cannot
+change a byte. The folder is built under a temporary name and renamed into place when
+complete, so an interrupted run leaves nothing that looks like a dataset.
 """
 
 from __future__ import annotations
@@ -20,12 +21,15 @@ import json
 import multiprocessing
 import os
 import shutil
+import sys
 import tempfile
+import types
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime, timedelta
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 from tqdm import tqdm
@@ -85,7 +89,8 @@ def query_name(condition: str, index: int) -> str:
 
 @dataclass(frozen=True)
 class TextureStore:
-    """Offsets and shapes of every mip level of every surface's albedo and emission."""
+    """Where every mip level of every surface's albedo and emission lies in one flat
+    memory-mapped file: the workers paint into it and then all read it, without copies."""
 
     path: str
     levels: tuple[tuple[tuple[tuple[int, tuple[int, ...]], ...], ...], ...]  # [surface][albedo/emission][level]
@@ -131,7 +136,7 @@ class TextureStore:
 
 # -- worker side -------------------------------------------------------------------------
 
-_WORKER: dict[str, Any] = {}
+_WORKER: dict[str, Any] = {}  # per worker process: the scene, the store, where to write
 
 
 def init_worker(scene: Scene, config: GeneratorConfig, seed: int, store: TextureStore, output: str,
@@ -165,16 +170,19 @@ def render_job(job: RenderJob) -> None:
 
 
 class Workers:
-    """A process pool, or the calling process itself when only one core is available."""
+    """A process pool, or the calling process itself when only one core is available.
+
+    Workers are spawned, never forked: a forked child inherits OpenCV's thread pool in
+    whatever state the caller left it and can deadlock on its first OpenCV call."""
 
     def __init__(self, count: int, initargs: tuple):
         self.pool = None
         if count > 1:
-            methods = multiprocessing.get_all_start_methods()
-            # fork where there is one: spawned workers would re-run the caller's unguarded script
-            context = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
-            self.pool = ProcessPoolExecutor(count, mp_context=context, initializer=init_worker,
-                                            initargs=(*initargs, True))
+            self.pool = ProcessPoolExecutor(count, mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=init_worker, initargs=(*initargs, True))
+            with caller_main_hidden():
+                for _ in range(count):  # each submit to a busy pool starts one more worker, here
+                    self.pool.submit(int)
         else:
             init_worker(*initargs, False)
 
@@ -199,6 +207,18 @@ class Workers:
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=True)
         _WORKER.clear()
+
+
+@contextmanager
+def caller_main_hidden() -> Iterator[None]:
+    """While workers start, hide the caller's ``__main__``: they need nothing from it,
+    and a spawned child would otherwise re-run a script that lacks a main guard."""
+    main = sys.modules["__main__"]
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = main
 
 
 def available_cores() -> int:
@@ -258,7 +278,13 @@ def write_queries(root: Path, queries: list[Camera], site: SiteConfig, rng: np.r
     write_json(root / "queries" / "metadata.json", metadata)
 
 
-def check_existing(root: Path, scale: float, seed: int) -> bool:
+def description(config: GeneratorConfig, scale: float, seed: int) -> dict[str, Any]:
+    """What generator.json records, and what an existing folder must match to be reused."""
+    return {"generator": "nocvl.datasets.synthetic", "version": VERSION, "seed": seed, "scale": scale,
+            "config": canonical(asdict(config))}
+
+
+def check_existing(root: Path, expected: dict[str, Any]) -> bool:
     """True when ``root`` already holds this very dataset; an error when it holds another."""
     info_path = root / "generator.json"
     if not root.exists():
@@ -267,21 +293,34 @@ def check_existing(root: Path, scale: float, seed: int) -> bool:
         raise NocvlError(f"{root} exists but is not a generated synthetic dataset (no generator.json). "
                          "Fix: delete the folder or generate into another one")
     info = json.loads(info_path.read_text())
-    if (info.get("version"), info.get("scale"), info.get("seed")) != (VERSION, scale, seed):
-        raise NocvlError(f"{info_path} describes version {info.get('version')}, scale {info.get('scale')}, "
-                         f"seed {info.get('seed')}, not version {VERSION}, scale {scale}, seed {seed}. "
+    if {key: info.get(key) for key in expected} != expected:
+        found = ", ".join(f"{key} {info.get(key)}" for key in ("version", "scale", "seed"))
+        raise NocvlError(f"{info_path} describes another dataset ({found}; wanted version {VERSION}, "
+                         f"scale {expected['scale']}, seed {expected['seed']}, or other parameters). "
                          "Fix: delete the folder or generate into another one")
     return True
 
 
-def generate(root: Path, scale: float = 1.0, seed: int = 0, workers: int | None = None) -> Path:
-    """Render the synthetic city into ``root`` (skipped when it is already there)."""
-    root, scale, seed = Path(root), float(scale), int(seed)
+def render_jobs(db: list[Camera], queries: list[Camera]) -> list[RenderJob]:
+    """Every image to render; each job's noise key is unique across the dataset."""
+    jobs = [RenderJob(db_name(k), camera, "day", (3, 0, k)) for k, camera in enumerate(db)]
+    for c, condition in enumerate(CONDITIONS, start=1):
+        jobs += [RenderJob(query_name(condition, k), camera, condition, (3, c, k)) for k, camera in enumerate(queries)]
+    return jobs
+
+
+def generate(root: Path, scale: float = 1.0, seed: int = 0, workers: int | None = None,
+             config: GeneratorConfig | None = None) -> Path:
+    """Render the synthetic city into ``root`` (skipped when it is already there).
+
+    ``scale`` multiplies the number of database images and queries (the city keeps its
+    size); ``workers`` defaults to every available core."""
+    root, scale, seed, config = Path(root), float(scale), int(seed), config or GeneratorConfig()
     if not scale > 0:
         raise ConfigError(f"synthetic dataset scale must be positive, not {scale} (e.g. scale=0.25)")
-    if check_existing(root, scale, seed):
+    info = description(config, scale, seed)
+    if check_existing(root, info):
         return root
-    config = GeneratorConfig()
     capture = config.capture
     scene = build_scene(config.scene, np.random.default_rng([seed, 0]))
     with atomic_dir(root) as work:
@@ -293,9 +332,8 @@ def generate(root: Path, scale: float = 1.0, seed: int = 0, workers: int | None 
             pool = Workers(min(workers or available_cores(), available_cores()),
                            (scene, config, seed, store, str(work)))
             try:
-                largest_first = sorted(range(len(scene.surfaces)), key=lambda i: -store.size_of(i))
-                pending = pool.submit(texture_job, largest_first)
-
+                pending = pool.submit(texture_job, sorted(range(len(scene.surfaces)), key=lambda i: -store.size_of(i)))
+                # while the workers paint textures: cameras, pairs and the text files
                 db = db_cameras(scene, capture, max(capture.headings, round(capture.db_images * scale)))
                 db_names = [db_name(k) for k in range(len(db))]
                 db_views = coarse(scene, db, capture)
@@ -305,19 +343,12 @@ def generate(root: Path, scale: float = 1.0, seed: int = 0, workers: int | None 
                 write_queries(work, queries, config.site, np.random.default_rng([seed, 4]))
                 write_reference(work / "3D-models" / "poses", db_names, db)
                 pool.wait(pending, "synthetic textures")
-
-                jobs = [RenderJob(name, camera, "day", (3, 0, k)) for k, (name, camera) in enumerate(zip(db_names, db))]
-                for c, condition in enumerate(CONDITIONS, start=1):
-                    jobs += [RenderJob(query_name(condition, k), camera, condition, (3, c, k))
-                             for k, camera in enumerate(queries)]
+                jobs = render_jobs(db, queries)
                 for job in jobs:
                     (work / "images_upright" / job.name).parent.mkdir(parents=True, exist_ok=True)
                 pool.wait(pool.submit(render_job, jobs), "synthetic images")
             finally:
                 pool.close()
-        write_json(work / "generator.json", {
-            "generator": "nocvl.datasets.synthetic", "version": VERSION, "seed": seed, "scale": scale,
-            "config": canonical(asdict(config)),
-            "counts": {"database": len(db), "queries_per_condition": len(queries)},
-        })
+        write_json(work / "generator.json",
+                   {**info, "counts": {"database": len(db), "queries_per_condition": len(queries)}})
     return root

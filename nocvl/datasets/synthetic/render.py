@@ -8,6 +8,11 @@ image→texture homography, from the two mip levels its per-pixel footprint call
 evaluated on a coarse grid over the quad's own pixels (it is smooth within a plane) and
 upsampled. Cameras are COLMAP pinholes: x_cam = R x_world + t, +z forward, x right,
 y down, pixel (0, 0)'s centre at (0.5, 0.5) in COLMAP's image coordinates.
+
+By day: a sky gradient, sun (no shadows) and sky light. By night: a faint ambient, street
+lamps as point lights (inverse-square fall-off, n·l, mostly downward), the emission maps
+of lit windows and signs, lamp heads as tiny over-exposed discs that glare turns into
+glows, and a high-ISO sensor: shot and read noise, noise reduction, tone curve, gamma.
 """
 
 from __future__ import annotations
@@ -95,14 +100,14 @@ class RenderConfig:
     sun_irradiance: float = 0.9
     sky_ambient: float = 0.5
     day_exposure: float = 1.15
-    night_ambient: float = 0.0012  # sky glow and moonlight
-    night_exposure: float = 2.2
+    night_ambient: float = 0.0016  # sky glow and moonlight
+    night_exposure: float = 2.8
     emission_gain: float = 0.5  # linear radiance of a full-white emission map pixel
     lamp_head_radius: float = 0.2  # metres
     lamp_radiance: float = 6.0
     bloom: float = 0.35
     full_well_day: float = 6000.0  # electrons at white: shot noise scales with 1/sqrt of it
-    full_well_night: float = 90.0  # a high ISO
+    full_well_night: float = 250.0  # a high ISO
     read_noise: float = 2.5  # electrons
     blur_day: float = 0.35  # optical blur sigma, pixels
     blur_night: float = 0.8
@@ -318,6 +323,8 @@ def sky_radiance(camera: Camera, night: bool) -> np.ndarray:
 def add_lamp_heads(radiance: np.ndarray, camera: Camera, geometry: Geometry, lamps: list[Lamp],
                    config: RenderConfig) -> None:
     """Visible lamp heads as small, very bright discs (bloom turns them into glows)."""
+    if not lamps:
+        return
     positions = np.array([lamp.position for lamp in lamps])
     uv, depth = camera.project(positions)
     H, W = geometry.surface.shape

@@ -129,7 +129,7 @@ def fit_text(image: np.ndarray, text: str, box: tuple[int, int, int, int], color
 
 
 def finish(image: np.ndarray, ppm: float, rng: np.random.Generator, dirt: float,
-           speckle: float = 0.0) -> np.ndarray:
+           speckle: float = 0.25) -> np.ndarray:
     """Weathering at metre and decimetre scales, speckles of a few centimetres (grit,
     chips: what makes one patch of a regular pattern unlike the next) and fine grain."""
     shape = image.shape[:2]
@@ -139,7 +139,7 @@ def finish(image: np.ndarray, ppm: float, rng: np.random.Generator, dirt: float,
     impulses[rng.integers(0, shape[0], count), rng.integers(0, shape[1], count)] = \
         rng.uniform(-1, 1, count).astype(np.float32)
     shade += speckle * 4 * cv2.GaussianBlur(impulses, (0, 0), max(0.8, 0.02 * ppm))
-    grain = rng.standard_normal(shape, dtype=np.float32) * 2.0
+    grain = rng.standard_normal(shape, dtype=np.float32) * 5.0
     out = image.astype(np.float32) * shade[..., None] + grain[..., None]
     return np.clip(out, 0, 255).astype(np.uint8)
 
@@ -474,7 +474,7 @@ def facade_texture(surface: Surface, ppm: float, rng: np.random.Generator) -> tu
     if rng.random() < 0.5:  # a drainpipe at one end
         x = int(rng.choice([0.15, surface.width - 0.3]) * ppm)
         cv2.rectangle(albedo, (x, 0), (x + int(0.1 * ppm), h), to_u8(hsv(0, 0, rng.uniform(0.25, 0.5))), -1)
-    pass
+    draw_stains(albedo, ppm, rng, int(surface.width * surface.height / 3), strength=0.35)
     return finish(albedo, ppm, rng, dirt=0.1), emissive
 
 
@@ -496,7 +496,8 @@ def cobbles(shape: tuple[int, int], ppm: float, rng: np.random.Generator) -> np.
     return (0.6 + 0.5 * value) * (0.45 + 0.55 * dome)
 
 
-def draw_stains(image: np.ndarray, ppm: float, rng: np.random.Generator, count: int) -> None:
+def draw_stains(image: np.ndarray, ppm: float, rng: np.random.Generator, count: int,
+                strength: float = 0.6) -> None:
     h, w = image.shape[:2]
     overlay = image.copy()
     for _ in range(count):
@@ -505,7 +506,7 @@ def draw_stains(image: np.ndarray, ppm: float, rng: np.random.Generator, count: 
         shade = rng.uniform(0.3, 0.8)
         color = tuple(int(c) for c in (np.array(image[center[1], center[0]], float) * shade))
         cv2.ellipse(overlay, center, axes, float(rng.uniform(0, 180)), 0, 360, color, -1, cv2.LINE_AA)
-    cv2.addWeighted(overlay, 0.6, image, 0.4, 0, dst=image)
+    cv2.addWeighted(overlay, strength, image, 1 - strength, 0, dst=image)
 
 
 def draw_manholes(image: np.ndarray, ppm: float, rng: np.random.Generator, count: int) -> None:
@@ -556,7 +557,7 @@ def square_texture(surface: Surface, ppm: float, rng: np.random.Generator) -> np
     draw_stains(image, ppm, rng, 400)
     draw_manholes(image, ppm, rng, 8)
     draw_litter(image, rng, 3000)
-    return finish(image, ppm, rng, dirt=0.09, speckle=0.0)
+    return finish(image, ppm, rng, dirt=0.09, speckle=0.35)
 
 
 def street_texture(surface: Surface, ppm: float, rng: np.random.Generator) -> np.ndarray:
@@ -568,7 +569,8 @@ def street_texture(surface: Surface, ppm: float, rng: np.random.Generator) -> np
     sidewalk = int(surface.meta["sidewalk"] * ppm)
     kerb = max(2, int(0.15 * ppm))
     asphalt_color = hsv(0.6, 0.05, rng.uniform(0.22, 0.32))
-    road = asphalt_color[None, None, :] * (1 + 0.12 * fractal_noise(shape, (2 * ppm, 0.3 * ppm, 0.06 * ppm), rng))[..., None]
+    grit = 1 + 0.12 * fractal_noise(shape, (2 * ppm, 0.3 * ppm, 0.06 * ppm), rng)
+    road = asphalt_color[None, None, :] * grit[..., None]
     walk = paving(shape, ppm, hsv(rng.uniform(0, 0.12), rng.uniform(0.05, 0.35), rng.uniform(0.45, 0.7)),
                   tuple(rng.choice([0.3, 0.5], 2)), rng)
     rows = np.arange(h)[:, None, None]
@@ -606,7 +608,7 @@ def street_texture(surface: Surface, ppm: float, rng: np.random.Generator) -> np
     draw_stains(image, ppm, rng, int(surface.width * 6))
     draw_manholes(image, ppm, rng, int(surface.width / 12) + 1)
     draw_litter(image, rng, int(surface.width * 40))
-    return finish(image, ppm, rng, dirt=0.08, speckle=0.0)
+    return finish(image, ppm, rng, dirt=0.08, speckle=0.35)
 
 
 def surface_texture(surface: Surface, facade_ppm: float, ground_ppm: float,

@@ -1,0 +1,227 @@
+"""Learned local features from kornia, with weights loaded offline: DISK, ALIKED, XFeat.
+
+Each model loads its state dict from the verified local file (:mod:`nocvl.weights`),
+never from the network, so a missing file is one clear error before any work starts.
+Images are downscaled so the longer side is at most ``resize_max``; keypoints are mapped
+back to original-image pixels (origin at the centre of the top-left pixel). Images of the
+same resized shape run as one batch, so a batch never changes what an image gets (on this
+2-core CPU a batch of four 640×480 images ran no faster than four single images; batches
+pay off on a GPU).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass
+from functools import partial
+from importlib.metadata import version
+from typing import Any
+
+import numpy as np
+
+from .. import weights as weight_files
+from ..errors import ConfigError, UnknownNameError
+from .base import LocalFeatures, resize_max, to_original_pixels
+
+
+def configure_torch_threads() -> int:
+    """Run torch on every core this process may use, unless NOCVL_THREADS or OMP_NUM_THREADS
+    says otherwise: on a CPU that other processes keep busy, each parallel op waits for its
+    descheduled threads, and one thread per process measured 2× faster than two on 2 cores."""
+    import torch
+
+    requested = os.environ.get("NOCVL_THREADS") or os.environ.get("OMP_NUM_THREADS")
+    if requested:
+        try:
+            threads = max(1, int(requested))
+        except ValueError:
+            raise ConfigError(f"NOCVL_THREADS/OMP_NUM_THREADS must be a whole number, not '{requested}'") from None
+    else:
+        threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    if torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)
+    return threads
+
+
+@dataclass(frozen=True)
+class LearnedConfig:
+    max_keypoints: int  # per image, strongest first
+    resize_max: int | None  # longer image side fed to the network, in pixels
+    detection_threshold: float
+    weights: str | None = None  # an explicit checkpoint; default: the fetched, verified file
+
+
+@dataclass(frozen=True)
+class Detections:
+    """One image's output in resized-image pixels."""
+
+    keypoints: np.ndarray
+    descriptors: np.ndarray
+    scores: np.ndarray
+
+
+def as_rgb(image: np.ndarray) -> np.ndarray:
+    """The networks take three channels; a grayscale image is repeated into them."""
+    return np.repeat(image[..., None], 3, axis=2) if image.ndim == 2 else image
+
+
+def _numpy(tensor: Any) -> np.ndarray:
+    return tensor.detach().float().cpu().numpy().astype(np.float32)
+
+
+class KorniaExtractor:
+    """Shared resizing, batching and bookkeeping; subclasses build and run one model."""
+
+    grayscale = False
+    name: str
+    weights_name: str
+
+    def __init__(self, config: LearnedConfig):
+        self.config = config
+        if config.max_keypoints < 1:
+            raise ConfigError(f"{self.name}: max_keypoints must be at least 1, got {config.max_keypoints}")
+        weight_files.resolve(self.weights_name, config.weights)  # a missing file fails here, clearly
+        self._model: Any = None
+
+    def identity(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "kornia": version("kornia"),
+            "weights_sha256": weight_files.weights_sha256(self.weights_name, self.config.weights),
+            **{k: v for k, v in asdict(self.config).items() if k != "weights"},
+        }
+
+    def _build(self, state_dict: dict[str, Any]) -> Any:
+        raise NotImplementedError
+
+    def _detect(self, batch: Any) -> list[Detections]:
+        """Run the model on a (B, 3, H, W) float batch in [0, 1]."""
+        raise NotImplementedError
+
+    def model(self) -> Any:
+        if self._model is None:
+            configure_torch_threads()
+            self._model = self._build(weight_files.load_state_dict(self.weights_name, self.config.weights)).eval()
+        return self._model
+
+    def extract(self, images: list[np.ndarray]) -> list[LocalFeatures]:
+        import torch
+
+        resized = [resize_max(as_rgb(image), self.config.resize_max) for image in images]
+        groups: dict[tuple[int, ...], list[int]] = {}
+        for index, (small, _) in enumerate(resized):
+            groups.setdefault(small.shape, []).append(index)
+        results: list[LocalFeatures | None] = [None] * len(images)
+        with torch.inference_mode():
+            for indices in groups.values():
+                batch = torch.from_numpy(np.stack([resized[i][0] for i in indices]))
+                batch = batch.permute(0, 3, 1, 2).float().div_(255.0)
+                for index, found in zip(indices, self._detect(batch)):
+                    results[index] = self._to_original(found, images[index], resized[index][0])
+        return results  # type: ignore[return-value]
+
+    def _to_original(self, found: Detections, image: np.ndarray, small: np.ndarray) -> LocalFeatures:
+        height, width = image.shape[:2]
+        # Per-axis scale: rounding the resized size makes x and y differ slightly.
+        scale = np.array([small.shape[1] / width, small.shape[0] / height], np.float32)
+        order = np.argsort(-found.scores, kind="stable")[: self.config.max_keypoints]
+        return LocalFeatures(
+            keypoints=to_original_pixels(found.keypoints[order], scale),  # type: ignore[arg-type]
+            descriptors=found.descriptors[order],
+            scores=found.scores[order],
+            image_size=(width, height),
+        )
+
+
+class DiskExtractor(KorniaExtractor):
+    """DISK (Tyszkiewicz et al. 2020), 'depth' weights; defaults as hloc: 5000 keypoints at 1600 px."""
+
+    name = "disk"
+    weights_name = "disk-depth"
+
+    def __init__(self, max_keypoints: int = 5000, resize_max: int | None = 1600,
+                 detection_threshold: float = 0.0, nms_window: int = 5, weights: str | None = None):
+        self.nms_window = nms_window
+        super().__init__(LearnedConfig(max_keypoints, resize_max, detection_threshold, weights))
+
+    def identity(self) -> dict[str, Any]:
+        return {**super().identity(), "nms_window": self.nms_window}
+
+    def _build(self, state_dict: dict[str, Any]) -> Any:
+        from kornia.feature import DISK
+
+        model = DISK()
+        model.load_state_dict(state_dict["extractor"])
+        return model
+
+    def _detect(self, batch: Any) -> list[Detections]:
+        found = self.model()(
+            batch, n=self.config.max_keypoints, window_size=self.nms_window,
+            score_threshold=self.config.detection_threshold, pad_if_not_divisible=True,
+        )
+        return [Detections(_numpy(f.keypoints), _numpy(f.descriptors), _numpy(f.detection_scores)) for f in found]
+
+
+class AlikedExtractor(KorniaExtractor):
+    """ALIKED (Zhao et al. 2023); keypoints above the threshold, at most ``max_keypoints``."""
+
+    weights_name = "aliked-n16"
+
+    def __init__(self, variant: str = "aliked-n16", max_keypoints: int = 4096, resize_max: int | None = 1024,
+                 detection_threshold: float = 0.2, nms_radius: int = 2, weights: str | None = None):
+        self.name = self.weights_name = _aliked_variant(variant)
+        self.nms_radius = nms_radius
+        super().__init__(LearnedConfig(max_keypoints, resize_max, detection_threshold, weights))
+
+    def identity(self) -> dict[str, Any]:
+        return {**super().identity(), "nms_radius": self.nms_radius}
+
+    def _build(self, state_dict: dict[str, Any]) -> Any:
+        from kornia.feature import ALIKED
+
+        model = ALIKED(
+            model_name=self.name, max_num_keypoints=self.config.max_keypoints,
+            detection_threshold=self.config.detection_threshold, nms_radius=self.nms_radius,
+        )
+        model.load_state_dict(state_dict)
+        return model
+
+    def _detect(self, batch: Any) -> list[Detections]:
+        found = self.model()(batch)
+        return [Detections(_numpy(f.keypoints), _numpy(f.descriptors), _numpy(f.keypoint_scores)) for f in found]
+
+
+def _aliked_variant(variant: str) -> str:
+    """ALIKED variants are named as their weight files; an unknown one lists the valid names."""
+    valid = [name for name in weight_files.WEIGHTS if name.startswith("aliked-") and "lightglue" not in name]
+    if variant not in valid:
+        raise UnknownNameError("ALIKED variant", variant, valid)
+    return variant
+
+
+class XFeatExtractor(KorniaExtractor):
+    """XFeat (Potje et al. 2024): 64-D descriptors, the fastest of the three on a CPU."""
+
+    name = "xfeat"
+    weights_name = "xfeat"
+
+    def __init__(self, max_keypoints: int = 4096, resize_max: int | None = 1024,
+                 detection_threshold: float = 0.05, weights: str | None = None):
+        super().__init__(LearnedConfig(max_keypoints, resize_max, detection_threshold, weights))
+
+    def _build(self, state_dict: dict[str, Any]) -> Any:
+        from kornia.feature import XFeat
+
+        model = XFeat(top_k=self.config.max_keypoints, detection_threshold=self.config.detection_threshold)
+        model.net.load_state_dict(state_dict)
+        return model
+
+    def _detect(self, batch: Any) -> list[Detections]:
+        found = self.model().detectAndCompute(batch)
+        return [Detections(_numpy(f["keypoints"]), _numpy(f["descriptors"]), _numpy(f["scores"])) for f in found]
+
+
+aliked_n16 = partial(AlikedExtractor, "aliked-n16")
+aliked_n16rot = partial(AlikedExtractor, "aliked-n16rot")
+aliked_n32 = partial(AlikedExtractor, "aliked-n32")
+aliked_t16 = partial(AlikedExtractor, "aliked-t16")

@@ -1,0 +1,103 @@
+"""AdaLAM (Cavalli et al. 2020): nearest neighbours filtered by local affine consistency.
+
+kornia's implementation, fed each keypoint's scale and orientation where the features
+carry them (SIFT's ``scales`` and ``oris`` extras); for features without them (DISK,
+ALIKED, XFeat) those two checks are off and the local affine fits alone decide. AdaLAM's
+RANSAC draws from torch's global generator, so every pair runs in a forked generator
+state under a fixed seed: its matches depend neither on the order of pairs nor on what
+ran before.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from ..features.base import LocalFeatures
+
+
+@dataclass(frozen=True)
+class AdalamConfig:
+    area_ratio: float = 100  # image area / seed circle area: more, smaller neighbourhoods
+    search_expansion: float = 4
+    ransac_iters: int = 128
+    min_inliers: int = 6
+    min_confidence: float = 200
+    orientation_difference_threshold: float | None = 30  # degrees; used where features have orientations
+    scale_rate_threshold: float | None = 1.5  # used where features have scales
+    detected_scale_rate_threshold: float = 5
+    refit: bool = True
+    force_seed_mnn: bool = True
+    seed: int = 0
+
+
+def has_scale_orientation(features: LocalFeatures) -> bool:
+    return "scales" in features.extras and "oris" in features.extras
+
+
+class AdalamMatcher:
+    def __init__(self, **options: Any):
+        self.config = AdalamConfig(**options)
+
+    def identity(self) -> dict[str, Any]:
+        from importlib.metadata import version
+
+        return {"name": "adalam", "kornia": version("kornia"), **asdict(self.config)}
+
+    def check_features(self, features_identity: dict[str, Any]) -> None:
+        """Any descriptor works; scales and orientations are used when present."""
+
+    def _kornia_config(self, geometry: bool) -> dict[str, Any]:
+        import torch
+
+        config = {k: v for k, v in asdict(self.config).items() if k != "seed"}
+        if not geometry:
+            config["orientation_difference_threshold"] = None
+            config["scale_rate_threshold"] = None
+        return {**config, "device": torch.device("cpu")}
+
+    def match(
+        self, pairs: list[tuple[LocalFeatures, LocalFeatures]]
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        import torch
+        from kornia.feature.adalam import AdalamFilter
+
+        filters = {geometry: AdalamFilter(self._kornia_config(geometry)) for geometry in (False, True)}
+        results = []
+        with torch.inference_mode():
+            for f0, f1 in pairs:
+                n0 = len(f0)
+                matches0, scores0 = np.full(n0, -1, np.int32), np.zeros(n0, np.float32)
+                if n0 >= 2 and len(f1) >= 2:
+                    geometry = has_scale_orientation(f0) and has_scale_orientation(f1)
+                    index = self._match_pair(filters[geometry], f0, f1, geometry)
+                    matches0[index[:, 0]] = index[:, 1]
+                    # The stored score is the descriptor similarity, as for mutual NN.
+                    scores0[index[:, 0]] = np.einsum(
+                        "ij,ij->i", f0.descriptors[index[:, 0]], f1.descriptors[index[:, 1]]
+                    )
+                results.append((matches0, scores0))
+        return results
+
+    def _match_pair(self, adalam: Any, f0: LocalFeatures, f1: LocalFeatures, geometry: bool) -> np.ndarray:
+        """(K, 2) index pairs that AdaLAM keeps."""
+        import torch
+
+        extras: dict[str, Any] = {}
+        if geometry:
+            extras = {
+                "o1": torch.from_numpy(np.rad2deg(f0.extras["oris"]).astype(np.float32)),
+                "o2": torch.from_numpy(np.rad2deg(f1.extras["oris"]).astype(np.float32)),
+                "s1": torch.from_numpy(f0.extras["scales"].astype(np.float32)),
+                "s2": torch.from_numpy(f1.extras["scales"].astype(np.float32)),
+            }
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.config.seed)
+            index = adalam.match_and_filter(
+                torch.from_numpy(f0.keypoints), torch.from_numpy(f1.keypoints),
+                torch.from_numpy(f0.descriptors), torch.from_numpy(f1.descriptors),
+                im1shape=f0.image_size[::-1], im2shape=f1.image_size[::-1], **extras,
+            )
+        return index.numpy().astype(np.int64).reshape(-1, 2)

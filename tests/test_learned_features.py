@@ -1,0 +1,265 @@
+"""Learned features and matchers with the real pretrained weights, on small images:
+pixel conventions, batching, identities, clear errors, epipolar accuracy on the synthetic
+city, and a real night photo matched to a day photo."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from nocvl import weights
+from nocvl.errors import ConfigError
+from nocvl.features import EXTRACTORS
+from nocvl.features.base import LocalFeatures, resize_max
+from nocvl.images import read_image
+from nocvl.io.text import read_poses, read_query_list
+from nocvl.matching import MATCHERS
+from nocvl.matching.lightglue import LightGlueMatcher
+
+LEARNED = ["disk", "aliked-n16", "xfeat"]
+
+
+@pytest.fixture(scope="module")
+def fetched() -> None:
+    """Real weights: fetched once (a no-op when verified), skipped where they cannot be."""
+    try:
+        weights.fetch(log=lambda message: None)
+    except weights.WeightsError as error:
+        pytest.skip(f"weights not fetched and not fetchable here: {error}")
+
+
+def texture(height: int, width: int, seed: int) -> np.ndarray:
+    """Random discs and boxes: corners and blobs every detector fires on."""
+    rng = np.random.default_rng(seed)
+    image = np.full((height, width, 3), 128, np.uint8)
+    for _ in range(400):
+        color = tuple(int(v) for v in rng.integers(0, 255, 3))
+        x, y = int(rng.integers(0, width)), int(rng.integers(0, height))
+        if rng.random() < 0.5:
+            cv2.circle(image, (x, y), int(rng.integers(2, 12)), color, -1)
+        else:
+            cv2.rectangle(image, (x, y), (x + int(rng.integers(3, 25)), y + int(rng.integers(3, 25))), color, -1)
+    return image
+
+
+@pytest.mark.parametrize("name", LEARNED)
+def test_keypoints_are_in_original_pixels_with_pixel_centre_origin(fetched, name):
+    small = texture(192, 256, 0)
+    large = cv2.resize(small, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+    assert np.array_equal(resize_max(large, 256)[0], small)  # the network sees the same pixels
+    extractor = EXTRACTORS.load(name)(max_keypoints=300, resize_max=256)
+    (f_small,), (f_large,) = extractor.extract([small]), extractor.extract([large])
+    assert len(f_small) > 50 and len(f_small) <= 300
+    # Pixel i of the half-size image covers pixels 2i and 2i+1: its centre is 2i + 0.5.
+    np.testing.assert_allclose(f_large.keypoints, 2 * f_small.keypoints + 0.5, atol=1e-3)
+    np.testing.assert_allclose(f_large.descriptors, f_small.descriptors, atol=1e-4)
+    assert f_large.image_size == (512, 384) and f_small.image_size == (256, 192)
+    assert np.all(np.diff(f_small.scores) <= 0)  # strongest first, so max_keypoints keeps the best
+    np.testing.assert_allclose(np.linalg.norm(f_small.descriptors, axis=1), 1.0, atol=1e-4)
+    assert f_small.descriptors.shape[1] == {"disk": 128, "aliked-n16": 128, "xfeat": 64}[name]
+
+
+@pytest.mark.parametrize("name", ["aliked-n16", "xfeat"])
+def test_a_batch_of_mixed_sizes_gives_each_image_its_own_features(fetched, name):
+    a, c = texture(192, 256, 1), texture(160, 224, 2)
+    extractor = EXTRACTORS.load(name)(max_keypoints=200, resize_max=None)
+    batch = extractor.extract([a, c, a])
+    for got, image in zip(batch, [a, c, a]):
+        (alone,) = extractor.extract([image])
+        assert got.image_size == alone.image_size
+        np.testing.assert_allclose(got.keypoints, alone.keypoints, atol=1e-3)
+
+
+def test_identity_carries_the_weights_checksum_and_every_option(fetched, tmp_path):
+    disk = EXTRACTORS.load("disk")()
+    identity = disk.identity()
+    assert identity["weights_sha256"] == weights.WEIGHTS["disk-depth"].sha256
+    assert (identity["max_keypoints"], identity["resize_max"]) == (5000, 1600)  # hloc's DISK defaults
+    assert EXTRACTORS.load("disk")(max_keypoints=1024).identity() != identity
+    copy = tmp_path / "copy.pth"
+    copy.write_bytes(weights.expected_path("disk-depth").read_bytes() + b"\0")
+    assert EXTRACTORS.load("disk")(weights=str(copy)).identity()["weights_sha256"] != identity["weights_sha256"]
+    assert EXTRACTORS.load("aliked-t16")().identity()["name"] == "aliked-t16"
+
+
+def test_missing_weights_fail_before_any_work_with_the_fix(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path))
+    expected = tmp_path / "hub" / "checkpoints"
+    with pytest.raises(weights.WeightsError) as error:
+        EXTRACTORS.load("disk")()
+    assert str(expected / "depth-save.pth") in str(error.value)
+    assert "nocvl weights fetch disk-depth" in str(error.value)
+    matcher = MATCHERS.load("lightglue")()
+    with pytest.raises(weights.WeightsError, match="disk_lightglue_v0-1_arxiv-pth.*nocvl weights fetch disk-lightglue"):
+        matcher.check_features({"name": "disk"})
+
+
+def test_lightglue_says_which_features_it_has_no_weights_for():
+    matcher = LightGlueMatcher()
+    with pytest.raises(ConfigError) as error:
+        matcher.check_features({"name": "sift"})
+    assert str(error.value).startswith(
+        "LightGlue has no weights for sift features; use --matcher mnn or --features disk")
+    with pytest.raises(ConfigError, match="no weights for aliked-t16"):  # 64-D: the aliked weights want 128-D
+        matcher.check_features({"name": "aliked-t16"})
+    with pytest.raises(ConfigError, match="do not fit disk features.*features=disk"):
+        LightGlueMatcher(features="xfeat").check_features({"name": "disk"})
+    with pytest.raises(ConfigError, match="check_features"):
+        matcher.match([])
+
+
+def test_lightglue_batches_equal_single_pairs_and_empty_images_match_nothing(fetched):
+    extractor = EXTRACTORS.load("xfeat")(max_keypoints=256, resize_max=None)
+    a, b, c = extractor.extract([texture(192, 256, 3), texture(192, 256, 3)[:, ::-1].copy(), texture(160, 224, 4)])
+    matcher = MATCHERS.load("lightglue")()
+    matcher.check_features(extractor.identity())
+    empty = LocalFeatures(np.zeros((0, 2), np.float32), np.zeros((0, 64), np.float32),
+                          np.zeros(0, np.float32), (256, 192))
+    batch = matcher.match([(a, b), (a, c), (empty, a), (a, empty)])
+    for got, pair in zip(batch, [(a, b), (a, c)]):
+        (alone,) = matcher.match([pair])
+        np.testing.assert_array_equal(got[0], alone[0])
+    assert batch[0][0].shape == (len(a),) and batch[0][0].dtype == np.int32
+    assert len(batch[2][0]) == 0 and np.all(batch[3][0] == -1)
+    assert matcher.identity()["weights_sha256"] == weights.WEIGHTS["xfeat-lighterglue"].sha256
+
+
+def rotated_pair(angle: float, scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    image = texture(240, 320, 5)
+    H = np.vstack([cv2.getRotationMatrix2D((160, 120), angle, scale), [0, 0, 1]])
+    return image, cv2.warpPerspective(image, H, (320, 240)), H
+
+
+def transfer_error(H: np.ndarray, f0: LocalFeatures, f1: LocalFeatures, matches0: np.ndarray) -> np.ndarray:
+    valid = np.flatnonzero(matches0 > -1)
+    # OpenCV warps pixel centres as points: the keypoint convention needs no shift.
+    warped = cv2.perspectiveTransform(f0.keypoints[valid][None].astype(np.float64), H)[0]
+    return np.linalg.norm(warped - f1.keypoints[matches0[valid]], axis=1)
+
+
+def test_adalam_keeps_correct_matches_with_and_without_scale_and_orientation():
+    image, warped, H = rotated_pair(angle=30, scale=0.8)
+    sift = EXTRACTORS.load("sift")(max_keypoints=1500, resize_max=None)
+    f0, f1 = sift.extract([cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), cv2.cvtColor(warped, cv2.COLOR_RGB2GRAY)])
+    adalam = MATCHERS.load("adalam")()
+    with_geometry, = adalam.match([(f0, f1)])
+    stripped = [LocalFeatures(f.keypoints, f.descriptors, f.scores, f.image_size) for f in (f0, f1)]
+    without, = adalam.match([tuple(stripped)])
+    for matches0, _ in (with_geometry, without):
+        error = transfer_error(H, f0, f1, matches0)
+        assert len(error) >= 50 and np.mean(error < 3) >= 0.9
+    # Seeded per pair: the same pair gives the same matches wherever it sits in a batch.
+    again = adalam.match([tuple(stripped), (f0, f1)])
+    np.testing.assert_array_equal(again[1][0], with_geometry[0])
+    np.testing.assert_array_equal(again[0][0], without[0])
+
+
+# -- the synthetic city: epipolar accuracy against the generator's ground truth -----------
+
+
+def views_of(root: Path) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """name → (R, t, K) world→camera, for the database and the day queries."""
+    import pycolmap
+
+    model = pycolmap.Reconstruction(str(root / "3D-models" / "poses"))
+    views = {}
+    for image in model.images.values():
+        P = image.cam_from_world().matrix()
+        views[image.name] = (P[:, :3], P[:, 3], model.cameras[image.camera_id].calibration_matrix())
+    cameras = read_query_list(root / "queries" / "day_time_queries_with_intrinsics.txt")
+    for name, pose in read_poses(root / "ground_truth" / "day_time_queries_poses.txt").items():
+        f, cx, cy = cameras[name].params
+        views[name] = (pose.R, pose.t, np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]]))
+    return views
+
+
+def closest_pairs(views: dict, count: int) -> list[tuple[str, str]]:
+    """Day queries with the database view nearest in position and heading, best first."""
+    def centre(name: str) -> np.ndarray:
+        R, t, _ = views[name]
+        return -R.T @ t
+
+    def distance(q: str, d: str) -> float:  # metres, plus 10 m per unit of 1 - cos(angle)
+        return float(np.linalg.norm(centre(q) - centre(d)) + 10 * (1 - views[q][0][2] @ views[d][0][2]))
+
+    database = [n for n in views if n.startswith("db/")]
+    best = [(q, min(database, key=lambda d: distance(q, d))) for q in views if q.startswith("query/")]
+    return sorted(best, key=lambda pair: distance(*pair))[:count]
+
+
+def epipolar_errors(views: dict, a: str, b: str, k0: np.ndarray, k1: np.ndarray) -> np.ndarray:
+    """Distance (px) to the true epipolar line, the worse of the two images."""
+    R0, t0, K0 = views[a]
+    R1, t1, K1 = views[b]
+    R, t = R1 @ R0.T, t1 - R1 @ R0.T @ t0
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    F = np.linalg.inv(K1).T @ tx @ R @ np.linalg.inv(K0)
+    # Keypoints have the pixel-centre origin; COLMAP intrinsics put pixel (0, 0)'s centre at 0.5.
+    x0, x1 = np.c_[k0 + 0.5, np.ones(len(k0))], np.c_[k1 + 0.5, np.ones(len(k1))]
+    line1, line0 = x0 @ F.T, x1 @ F
+    d1 = np.abs((line1 * x1).sum(1)) / np.linalg.norm(line1[:, :2], axis=1)
+    d0 = np.abs((line0 * x0).sum(1)) / np.linalg.norm(line0[:, :2], axis=1)
+    return np.maximum(d0, d1)
+
+
+@pytest.fixture(scope="module")
+def synthetic_city(tmp_path_factory) -> Path:
+    generate = pytest.importorskip("nocvl.datasets.synthetic.generate").generate
+    return generate(tmp_path_factory.mktemp("city") / "synthetic", scale=0.1)
+
+
+def matched_errors(root: Path, views: dict, pairs, features: str, matcher: str) -> list[np.ndarray]:
+    extractor = EXTRACTORS.load(features)(max_keypoints=2048)
+    match = MATCHERS.load(matcher)()
+    match.check_features(extractor.identity())
+    errors = []
+    for a, b in pairs:
+        f0, f1 = extractor.extract(
+            [read_image(root / "images_upright" / n, grayscale=extractor.grayscale) for n in (a, b)])
+        (matches0, _), = match.match([(f0, f1)])
+        valid = np.flatnonzero(matches0 > -1)
+        errors.append(epipolar_errors(views, a, b, f0.keypoints[valid], f1.keypoints[matches0[valid]]))
+    return errors
+
+
+@pytest.mark.slow
+def test_disk_lightglue_matches_lie_on_true_epipolar_lines_and_outnumber_sift(fetched, synthetic_city):
+    views = views_of(synthetic_city)
+    pairs = closest_pairs(views, 2)
+    learned = matched_errors(synthetic_city, views, pairs, "disk", "lightglue")
+    sift = matched_errors(synthetic_city, views, pairs, "sift", "mnn")
+    pooled = np.concatenate(learned)
+    assert len(pooled) > 500 and np.mean(pooled < 2.0) >= 0.95
+    for disk_lg, sift_mnn in zip(learned, sift):
+        assert np.sum(disk_lg < 2.0) > len(sift_mnn)  # more correct matches than SIFT has matches
+
+
+# -- a real night photo --------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_disk_lightglue_matches_the_real_night_photo_to_a_day_photo(fetched, shared_data):
+    root = shared_data / "sacre_coeur"
+    day = sorted(p.relative_to(root).as_posix() for p in (root / "mapping").glob("*.jpg"))
+    side = 384  # small: DISK is slow on a CPU
+    extractor = EXTRACTORS.load("disk")(max_keypoints=512, resize_max=side)
+    names = ["query/night.jpg", *day]
+    features = dict(zip(names, extractor.extract([read_image(root / n) for n in names])))
+    matcher = MATCHERS.load("lightglue")()
+    matcher.check_features(extractor.identity())
+    night = features["query/night.jpg"]
+    inliers = {}
+    for name, (matches0, _) in zip(day, matcher.match([(night, features[n]) for n in day])):
+        valid = np.flatnonzero(matches0 > -1)
+        if len(valid) < 8:
+            inliers[name] = 0
+            continue
+        # Verify in the frames the network saw, so one pixel threshold fits both images.
+        p0 = night.keypoints[valid] * side / max(night.image_size)
+        p1 = features[name].keypoints[matches0[valid]] * side / max(features[name].image_size)
+        _, mask = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, 1.0, 0.9999, 10000)
+        inliers[name] = int(mask.sum()) if mask is not None else 0
+    assert max(inliers.values()) >= 100, inliers
