@@ -100,8 +100,8 @@ class RenderConfig:
     sun_irradiance: float = 0.9
     sky_ambient: float = 0.5
     day_exposure: float = 1.15
-    night_ambient: float = 0.0016  # sky glow and moonlight
-    night_exposure: float = 2.8
+    night_ambient: float = 0.0012  # sky glow and moonlight
+    night_exposure: float = 2.0
     emission_gain: float = 0.5  # linear radiance of a full-white emission map pixel
     lamp_head_radius: float = 0.2  # metres
     lamp_radiance: float = 6.0
