@@ -157,6 +157,16 @@ def test_adalam_keeps_correct_matches_with_and_without_scale_and_orientation():
     np.testing.assert_array_equal(again[0][0], without[0])
 
 
+def test_adalam_gives_no_matches_between_unrelated_images():
+    sift = EXTRACTORS.load("sift")(max_keypoints=1500, resize_max=None)
+    f0, f1 = sift.extract([cv2.cvtColor(texture(240, 320, s), cv2.COLOR_RGB2GRAY) for s in (11, 12)])
+    (matches0, _), = MATCHERS.load("adalam")().match([(f0, f1)])
+    assert np.all(matches0 == -1)
+    # kornia's own fallback when no seed survives: ratio-test matches, all of them wrong here.
+    (fallback, _), = MATCHERS.load("adalam")(ratio_test_fallback=True).match([(f0, f1)])
+    assert np.sum(fallback > -1) > 100
+
+
 # -- the synthetic city: epipolar accuracy against the generator's ground truth -----------
 
 

@@ -131,6 +131,7 @@ def test_checkpoints_load_strictly_and_a_resumed_run_equals_an_uninterrupted_one
         Trainer(day_config(area, tmp_path / "resumed", lr=5e-4)).run()
 
 
+@pytest.mark.slow
 def test_nocplace_fine_tuning_inherits_from_the_day_model(area: Path, day_run: dict, tmp_path: Path) -> None:
     night = tmp_path / "night"
     teacher_weights = Path(day_run["best_model"])

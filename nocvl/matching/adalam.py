@@ -30,6 +30,10 @@ class AdalamConfig:
     detected_scale_rate_threshold: float = 5
     refit: bool = True
     force_seed_mnn: bool = True
+    # When no seed survives, kornia returns plain ratio-test matches (ratio <= 0.95). On a
+    # retrieved image that shares nothing with the query those are all wrong: at night on
+    # the synthetic city DISK gave ~450 such matches, 0.4% of them correct. Off: no matches.
+    ratio_test_fallback: bool = False
     seed: int = 0
 
 
@@ -52,7 +56,7 @@ class AdalamMatcher:
     def _kornia_config(self, geometry: bool) -> dict[str, Any]:
         import torch
 
-        config = {k: v for k, v in asdict(self.config).items() if k != "seed"}
+        config = {k: v for k, v in asdict(self.config).items() if k not in ("seed", "ratio_test_fallback")}
         if not geometry:
             config["orientation_difference_threshold"] = None
             config["scale_rate_threshold"] = None
@@ -95,9 +99,13 @@ class AdalamMatcher:
             }
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.config.seed)
-            index = adalam.match_and_filter(
+            index, inverse_confidence = adalam.match_and_filter(
                 torch.from_numpy(f0.keypoints), torch.from_numpy(f1.keypoints),
                 torch.from_numpy(f0.descriptors), torch.from_numpy(f1.descriptors),
-                im1shape=f0.image_size[::-1], im2shape=f1.image_size[::-1], **extras,
+                im1shape=f0.image_size[::-1], im2shape=f1.image_size[::-1], return_dist=True, **extras,
             )
+        if not self.config.ratio_test_fallback:
+            # A local RANSAC accepted a match only at confidence >= min_confidence; the
+            # fallback's scores are ratios, far above 1 / min_confidence.
+            index = index[inverse_confidence.reshape(-1) <= 1.0 / self.config.min_confidence]
         return index.numpy().astype(np.int64).reshape(-1, 2)
