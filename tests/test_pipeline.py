@@ -28,11 +28,12 @@ def test_day_queries_localize_and_night_is_harder(first_run):
     day = metrics["localization"]["top10"]["day"]
     night = metrics["localization"]["top10"]["night"]
     assert day["num_queries"] >= 10
-    # At this small scale the database is sparse (the default scale reaches 80 %, README);
-    # a broken step (poses, keypoint convention, triangulation) gives 0.
-    assert day["success"][0] >= 25.0  # (0.25 m, 2°) from the top-10
+    # The small city is the square, captured as densely as the default one (98 %, README;
+    # 100 % of these 15 when measured); a broken step (poses, keypoint convention,
+    # triangulation) gives 0.
+    assert day["success"][0] >= 80.0  # (0.25 m, 2°) from the top-10
     assert day["median_position_error_m"] < 0.25
-    assert night["success"][2] <= day["success"][2]
+    assert night["success"][0] < day["success"][0]
     assert metrics["retrieval"]["day"]["recall"]["10"] >= metrics["retrieval"]["day"]["recall"]["1"]
     table = format_table(metrics)
     assert "top10" in table and "night" in table

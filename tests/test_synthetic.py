@@ -14,6 +14,7 @@ from nocvl.datasets import DATASETS
 from nocvl.datasets.aachen_layout import load_aachen_layout
 from nocvl.datasets.synthetic import SYNTHETIC, SYNTHETIC_NIGHT, dataset_folder
 from nocvl.datasets.synthetic import generate as generate_module
+from nocvl.datasets.synthetic import cameras as capture
 from nocvl.datasets.synthetic.cameras import CaptureConfig, coarse, facade_points, seen_fraction
 from nocvl.datasets.synthetic.generate import GeneratorConfig, generate
 from nocvl.datasets.synthetic.render import Camera, RenderConfig, rasterize, render_radiance
@@ -36,7 +37,7 @@ def data_root(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def dataset(data_root) -> Path:
-    """The test-size city: about 50 database images and 12 query poses."""
+    """The test-size city: 56 database images (the square, as densely as the full city) and 12 query poses."""
     return generate(dataset_folder(data_root, 0.25, 0), scale=0.25, seed=0)
 
 
@@ -212,7 +213,8 @@ def test_written_poses_agree_with_the_rendered_images(dataset):
     name, query = sorted(query_cameras(dataset, "day").items())[0]
     small = query.scaled(config.geometry_scale)
     points, ids = facade_points(scene, small, rasterize(scene, small), config.sample_points)
-    best = names[int(np.argmax(seen_fraction(points, ids, query.center, views, np.arange(len(names)), config)))]
+    best = names[int(np.argmax(seen_fraction(points, ids, query.center, views, np.arange(len(names)),
+                                                  config.query_view_angle, config.query_scale_change)))]
     sift = SiftExtractor()
     root = dataset / "images_upright"
     f0, f1 = (sift.extract([read_image(root / n, grayscale=True)])[0] for n in (name, best))
@@ -305,3 +307,43 @@ def test_queries_are_hand_held_off_the_database_grid(dataset):
     assert np.all(distances.min(axis=1) <= config.max_db_distance)
     assert np.all(scene.contains(centers[:, :2]))
     assert scene.wall_distance(centers[:, :2]).min() >= config.min_wall_distance
+
+
+def test_a_smaller_scale_captures_less_of_the_path_equally_densely():
+    config = GeneratorConfig()
+    scene = build_scene(config.scene, np.random.default_rng([0, 0]))
+    full = capture.db_cameras(scene, config.capture, config.capture.db_images)
+    part = capture.db_cameras(scene, config.capture, config.capture.db_images // 4)
+    assert len(full) == config.capture.db_images and len(part) == config.capture.db_images // 4
+    assert [c.center.tolist() for c in part] == [c.center.tolist() for c in full[:len(part)]]
+    step = np.linalg.norm(np.diff(np.array([c.center for c in full[::config.capture.headings]]), axis=0), axis=1)
+    assert np.median(step) < 4.5  # metres between capture positions
+    finer = capture.db_cameras(scene, config.capture, 2 * config.capture.db_images)
+    finer_step = np.linalg.norm(finer[config.capture.headings].center - finer[0].center)
+    assert finer_step == pytest.approx(np.median(step) / 2, rel=0.05)
+
+
+def test_every_query_shows_facades_a_database_image_sees_alike(dataset):
+    """The benchmark's inclusion rule: some database image sees half a query's façade
+    points from within 30° and at a similar distance (as registered Aachen queries are)."""
+    config = GeneratorConfig().capture
+    scene = build_scene(GeneratorConfig().scene, np.random.default_rng([0, 0]))
+    database = list(db_cameras(dataset).values())
+    views = coarse(scene, database, config)
+    for query in query_cameras(dataset, "day").values():
+        small = query.scaled(config.geometry_scale)
+        points, ids = facade_points(scene, small, rasterize(scene, small), config.sample_points)
+        seen = seen_fraction(points, ids, query.center, views, np.arange(len(database)),
+                             config.query_view_angle, config.query_scale_change)
+        assert seen.max() >= config.min_query_overlap
+        loose = seen_fraction(points, ids, query.center, views, np.arange(len(database)), 90.0, 10.0)
+        assert np.all(loose >= seen)
+
+
+def test_a_single_capture_position_still_gets_a_query():
+    config = GeneratorConfig()
+    scene = build_scene(config.scene, np.random.default_rng([0, 0]))
+    database = capture.db_cameras(scene, config.capture, config.capture.headings)
+    queries = capture.query_cameras(scene, config.capture, 1, coarse(scene, database, config.capture),
+                                    np.random.default_rng(0))
+    assert len(queries) == 1

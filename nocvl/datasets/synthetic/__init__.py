@@ -11,7 +11,7 @@ from pathlib import Path
 
 from ..base import Dataset
 
-VERSION = 2  # bump whenever the generator's output changes
+VERSION = 4  # bump whenever the generator's output changes
 
 
 def dataset_folder(data_root: Path, scale: float, seed: int) -> Path:
@@ -45,7 +45,7 @@ class SyntheticSpec:
 
 SYNTHETIC = SyntheticSpec(
     "synthetic", ("day", "night"),
-    "a generated city square with streets: 200 street-view database images, 50 query poses by day and by night",
+    "a generated city square with streets: 224 street-view database images, 50 query poses by day and by night",
 )
 SYNTHETIC_DAY = SyntheticSpec("synthetic_day", ("day",), "the synthetic city's day queries only")
 SYNTHETIC_NIGHT = SyntheticSpec("synthetic_night", ("night",), "the synthetic city's night queries only")

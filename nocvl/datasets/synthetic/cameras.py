@@ -3,9 +3,12 @@ queries, and which views see the same façades.
 
 Co-visibility is measured on coarse renders of the scene geometry: façade pixels of one
 view become 3-D points that count as seen by another view when they project inside it,
-onto the same surface (so nothing occludes them), from a direction no more than
-``max_view_angle`` away and at a similar distance. That fraction decides both whether a
-query can be localized and which database images are paired for triangulation.
+onto the same surface (so nothing occludes them), from a similar direction and at a
+similar distance. That fraction decides which database images are paired for
+triangulation and whether a query pose belongs in the benchmark: like the registered
+queries of Aachen, a query must show façades that some database image sees from nearly
+the same direction and scale (stricter limits than for pairing, since the benchmark
+measures localization, not how far a matcher stretches across viewpoint change).
 """
 
 from __future__ import annotations
@@ -20,12 +23,12 @@ from .scene import Scene
 
 @dataclass(frozen=True)
 class CaptureConfig:
-    db_images: int = 200  # at scale 1
+    db_images: int = 224  # at scale 1, every ~3.8 m; a smaller scale captures less of the path, not sparser
     queries: int = 50  # at scale 1, each rendered by day and by night
     db_size: tuple[int, int] = (640, 480)
     db_focal: float = 500.0
     db_height: float = 2.5
-    headings: int = 4
+    headings: int = 4  # views per position, oblique, turned by 45° at every other position
     query_height: tuple[float, float] = (1.4, 1.8)
     query_pitch: float = 10.0  # ± degrees
     query_roll: float = 5.0  # ± degrees
@@ -34,10 +37,12 @@ class CaptureConfig:
     min_wall_distance: float = 2.0  # metres between a query and any façade
     min_db_distance: float = 1.0  # metres between a query and any database camera
     max_db_distance: float = 15.0  # a query needs a database view this close …
-    min_query_overlap: float = 0.3  # … that sees this fraction of its façade points
+    min_query_overlap: float = 0.5  # … that sees this fraction of its façade points …
+    query_view_angle: float = 30.0  # … from at most this many degrees away …
+    query_scale_change: float = 1.6  # … at most this ratio of distances
     min_facade_fraction: float = 0.5  # of a query's pixels
-    max_view_angle: float = 40.0  # degrees, for a point to count as co-visible …
-    max_scale_change: float = 2.5  # … and at most this ratio between its two distances
+    pair_view_angle: float = 40.0  # degrees, for a point to count as co-visible by a pair …
+    pair_scale_change: float = 2.5  # … and at most this ratio between its two distances
     geometry_scale: float = 0.125  # of the coarse renders used for co-visibility
     sample_points: int = 300  # façade points per view
     pairs_per_image: int = 15
@@ -66,17 +71,18 @@ def coarse(scene: Scene, cameras: list[Camera], config: CaptureConfig) -> Views:
 
 
 def db_cameras(scene: Scene, config: CaptureConfig, count: int) -> list[Camera]:
-    """About ``count`` views: positions evenly spaced along the capture path, ``headings``
-    views each; the heading set turns by half a step at every other position so that the
-    capture covers all directions."""
+    """About ``count`` views, ``headings`` per position, the heading set turned by half a
+    step at every other position. Positions keep the spacing of ``db_images`` along the
+    whole capture path: fewer images cover the start of the path (the square first) just
+    as densely, more images make the spacing finer."""
     positions = max(1, round(count / config.headings))
     lengths = np.array([np.linalg.norm(b - a) for a, b in scene.db_path])
-    spacing = lengths.sum() / positions
+    spacing = lengths.sum() / max(positions, round(config.db_images / config.headings))
     ends = np.cumsum(lengths)
     cameras = []
     for k in range(positions):
         along = (k + 0.5) * spacing
-        segment = int(np.searchsorted(ends, along))
+        segment = min(int(np.searchsorted(ends, along)), len(ends) - 1)
         a, b = scene.db_path[segment]
         local = along - (ends[segment] - lengths[segment])
         direction = (b - a) / lengths[segment]
@@ -99,8 +105,10 @@ def facade_points(scene: Scene, view: Camera, geometry: Geometry, count: int) ->
 
 
 def seen_fraction(points: np.ndarray, ids: np.ndarray, source: np.ndarray, views: Views,
-                  candidates: np.ndarray, config: CaptureConfig) -> np.ndarray:
-    """(J,) fraction of ``points`` (seen from ``source``) that each candidate view also sees."""
+                  candidates: np.ndarray, max_view_angle: float, max_scale_change: float) -> np.ndarray:
+    """(J,) fraction of ``points`` (seen from ``source``) that each candidate view also
+    sees, from at most ``max_view_angle`` degrees away and at most ``max_scale_change``
+    times nearer or farther."""
     if len(points) == 0 or len(candidates) == 0:
         return np.zeros(len(candidates))
     camera = views.cameras[0]
@@ -119,8 +127,8 @@ def seen_fraction(points: np.ndarray, ids: np.ndarray, source: np.ndarray, views
     view_distance = np.sqrt((to_view ** 2).sum(2))
     cosine = (to_view * to_source[None]).sum(-1) / (view_distance * source_distance[None])
     ratio = view_distance / source_distance[None]
-    similar = (cosine >= np.cos(np.radians(config.max_view_angle))) \
-        & (ratio <= config.max_scale_change) & (ratio >= 1 / config.max_scale_change)
+    similar = (cosine >= np.cos(np.radians(max_view_angle))) \
+        & (ratio <= max_scale_change) & (ratio >= 1 / max_scale_change)
     return (hit & similar).mean(axis=1)
 
 
@@ -132,7 +140,8 @@ def db_pairs(scene: Scene, names: list[str], views: Views, config: CaptureConfig
     for i, (camera, geometry) in enumerate(zip(views.cameras, views.geometries)):
         points, ids = facade_points(scene, camera, geometry, config.sample_points)
         near = np.flatnonzero(np.linalg.norm(views.centers - camera.center, axis=1) <= config.max_pair_distance)
-        fraction[i, near] = seen_fraction(points, ids, camera.center, views, near, config)
+        fraction[i, near] = seen_fraction(points, ids, camera.center, views, near,
+                                          config.pair_view_angle, config.pair_scale_change)
     score = np.minimum(fraction, fraction.T)
     np.fill_diagonal(score, 0)
     pairs, written = [], set()
@@ -147,8 +156,11 @@ def db_pairs(scene: Scene, names: list[str], views: Views, config: CaptureConfig
 
 def random_query(scene: Scene, config: CaptureConfig, db_centers: np.ndarray,
                  rng: np.random.Generator) -> Camera | None:
-    """A hand-held pose at a walkable spot off the database grid, or None if the spot is not."""
-    low, high = scene.outline.min(0), scene.outline.max(0)
+    """A hand-held pose at a walkable spot off the database grid, or None if the spot is not.
+    Spots are drawn where a database camera is within reach, which matters at small scales."""
+    reach = config.max_db_distance
+    low = np.maximum(scene.outline.min(0), db_centers[:, :2].min(0) - reach)
+    high = np.minimum(scene.outline.max(0), db_centers[:, :2].max(0) + reach)
     xy = rng.uniform(low, high)
     width, height = config.query_sizes[int(rng.integers(len(config.query_sizes)))]
     camera = Camera.looking(
@@ -163,7 +175,8 @@ def random_query(scene: Scene, config: CaptureConfig, db_centers: np.ndarray,
 
 
 def localizable(scene: Scene, camera: Camera, db: Views, config: CaptureConfig) -> bool:
-    """Mostly façades in view, and a nearby database image that sees them too."""
+    """Mostly façades in view, and a nearby database image that sees them from nearly
+    the same direction and scale."""
     view = camera.scaled(config.geometry_scale)
     geometry = rasterize(scene, view)
     if np.isin(geometry.surface, scene.facade_ids()).mean() < config.min_facade_fraction:
@@ -172,7 +185,8 @@ def localizable(scene: Scene, camera: Camera, db: Views, config: CaptureConfig) 
     if not near.any():
         return False
     points, ids = facade_points(scene, view, geometry, config.sample_points)
-    overlap = seen_fraction(points, ids, camera.center, db, np.flatnonzero(near), config)
+    overlap = seen_fraction(points, ids, camera.center, db, np.flatnonzero(near),
+                            config.query_view_angle, config.query_scale_change)
     return bool(overlap.max() >= config.min_query_overlap)
 
 

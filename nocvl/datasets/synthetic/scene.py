@@ -39,10 +39,10 @@ class StreetConfig:
 class SceneConfig:
     square_size: float = 40.0
     streets: tuple[StreetConfig, ...] = (
-        StreetConfig("south", 8.0, 11.0, 60.0),
-        StreetConfig("east", -4.0, 12.0, 55.0),
-        StreetConfig("north", -6.0, 10.0, 50.0),
-        StreetConfig("west", 7.0, 14.0, 45.0),
+        StreetConfig("south", 8.0, 11.0, 32.0),
+        StreetConfig("east", -4.0, 12.0, 30.0),
+        StreetConfig("north", -6.0, 10.0, 28.0),
+        StreetConfig("west", 7.0, 14.0, 26.0),
     )
     building_width: tuple[float, float] = (7.0, 15.0)
     building_height: tuple[float, float] = (9.0, 19.0)
@@ -53,7 +53,7 @@ class SceneConfig:
     lamp_height: float = 5.0
     lamp_wall_distance: float = 1.8  # street lamps stand at the kerb
     square_lamp_inset: float = 4.0
-    db_path_inset: float = 12.0  # the database capture loops the square this far from its walls
+    db_path_inset: float = 8.0  # the database capture loops the square this far from its walls
     db_path_end_margin: float = 6.0  # and stops this far from a street's end façade
 
 
