@@ -34,7 +34,7 @@ from .io.h5 import open_for_reading
 from .io.text import format_pose_line, write_pairs
 from .localize import Localization, ReferenceIndex, localize_query
 from .matching import MATCHERS
-from .matching.base import match_pairs
+from .matching.base import keypoints_with_3d, match_pairs
 from .retrieval import RETRIEVERS
 from .retrieval.base import extract_global_descriptors
 from .retrieval.index import IndexConfig
@@ -122,6 +122,7 @@ class Pipeline:
         if hasattr(retriever, "pairs"):  # ready-made pairs (pairs-file, descriptors)
             pairs = retriever.pairs(queries, database, config.num_pairs)
             self.step("retrieval pairs (from file)", 0, len(pairs))
+            self.descriptor_files: dict[str, Path] = {}
             return pairs, {"retrieval": retriever.identity(), "db_retrieval": None}, {}
         db_retriever = retriever if config.db_retrieval is None else create(RETRIEVERS, config.db_retrieval)
         if db_retriever.dim != retriever.dim:
@@ -139,8 +140,9 @@ class Pipeline:
 
             decisions = route_queries(dataset.queries, dataset.image_root)
             query_models = {n: retriever if decisions[n].is_night else db_retriever for n in queries}
-            routes = {n: ("night-model" if decisions[n].is_night else "day-model") + f" ({decisions[n].source}: "
-                      f"{decisions[n].detail})" for n in queries}
+            routes = {n: (f"night-model {config.retrieval.name}" if decisions[n].is_night else
+                          f"day-model {config.db_retrieval.name}")
+                      + f" ({decisions[n].source}: {decisions[n].detail})" for n in queries}
             night = sum(decisions[n].is_night for n in queries)
             self.log(f"partial divide-and-conquer: {night} night queries → {config.retrieval.name}, "
                      f"{len(queries) - night} day queries and {len(database)} database images → "
@@ -151,6 +153,8 @@ class Pipeline:
             label = slug(str(identity.get("name", type(model).__name__)))
             path_of[id(model)] = self.workspace / f"global-{label}-{stable_hash(identity)}.h5"
         db_path = path_of[id(db_retriever)]
+        # For the manifest; under PDC the day queries' descriptors are in the database's file.
+        self.descriptor_files = {"database": db_path, "queries": path_of[id(retriever)]}
         computed = extract_global_descriptors(db_retriever, dataset.image_root, database, db_path,
                                               description="global descriptors (database)")
         for model in {id(m): m for m in query_models.values()}.values():
@@ -226,10 +230,13 @@ class Pipeline:
             ranked.setdefault(query, []).append(db)
         deepest = max(config.top_n)
         query_pairs = [(q, db) for q, dbs in ranked.items() for db in dbs[:deepest]]
+        # Localization-aware matching (a matcher option): only database keypoints with a 3-D point.
+        subsets = keypoints_with_3d(reference) if getattr(self.matcher, "db_3d_only", False) else None
         self.step("query matches", match_pairs(self.matcher, paths["features"], query_pairs,
-                                               paths["matches"]), len(query_pairs))
+                                               paths["matches"], subsets=subsets), len(query_pairs))
         manifest = {"image_root": str(dataset.image_root.resolve()), "pairs": str(self.run_dir / pairs_name),
-                    **{k: str(v.resolve()) for k, v in paths.items()}}
+                    **{k: str(v.resolve()) for k, v in paths.items()},
+                    "global_descriptors": {k: str(v.resolve()) for k, v in self.descriptor_files.items()}}
         write_json(self.run_dir / "manifest.json", manifest)
         # Cached inputs are immutable under their config-hash names, so config + pairs decide.
         run_key = stable_hash([record, manifest, pairs])
@@ -356,18 +363,21 @@ def format_table(metrics: dict[str, Any]) -> str:
     lines = [f"{metrics['dataset']} — {metrics['run']}"]
     splits = sorted({s for rows in metrics["localization"].values() for s in rows},
                     key=lambda s: (s == "all", s))
+    # metrics.json is written with sorted keys: order top-N and recall@N by N, not as text.
+    by_n = sorted(metrics["localization"].items(), key=lambda item: int(item[0][3:]))
     if not splits:
-        tops = ", ".join(f"results_top{top[3:]}.txt" for top in metrics["localization"]) or "the results files"
-        lines.append(f"no ground truth for {metrics['dataset']}: submit {tops} to the benchmark server")
+        files = ", ".join(f"results_top{top[3:]}.txt" for top, _ in by_n) or "the results files"
+        lines.append(f"no ground truth for {metrics['dataset']}: the poses are in {files} "
+                     "(submit them where the dataset has a benchmark server)")
     lines.append(f"{'split':<10} {'queries':>7}  {'':<8} {head}")
     for split in splits:
-        for top, rows in metrics["localization"].items():
+        for top, rows in by_n:
             if split in rows:
                 row = rows[split]
                 cells = " / ".join(f"{v:5.1f}" for v in row["success"])
                 lines.append(f"{split:<10} {row['num_queries']:>7}  {top:<8} {cells}")
         if split in metrics["retrieval"]:
-            recall = metrics["retrieval"][split]["recall"]
-            cells = "  ".join(f"R@{n} {v:5.1f}" for n, v in recall.items())
+            recall = sorted(metrics["retrieval"][split]["recall"].items(), key=lambda item: int(item[0]))
+            cells = "  ".join(f"R@{n} {v:5.1f}" for n, v in recall)
             lines.append(f"{split:<10} {metrics['retrieval'][split]['num_queries']:>7}  {'recall':<8} {cells}")
     return "\n".join(lines)

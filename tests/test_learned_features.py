@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import cv2
+import h5py
 import numpy as np
 import pytest
 
@@ -273,3 +274,162 @@ def test_disk_lightglue_matches_the_real_night_photo_to_a_day_photo(fetched, sha
         _, mask = cv2.findFundamentalMat(p0, p1, cv2.USAC_MAGSAC, 1.0, 0.9999, 10000)
         inliers[name] = int(mask.sum()) if mask is not None else 0
     assert max(inliers.values()) >= 100, inliers
+
+
+# -- speed-ups that must not change what LightGlue matches ----------------------------
+
+
+def kornia_forward(matcher, f0: LocalFeatures, f1: LocalFeatures) -> tuple[np.ndarray, np.ndarray]:
+    """kornia's own LightGlue forward on one pair: the reference for nocvl's runner."""
+    import torch
+
+    def inputs(f):
+        return {"keypoints": torch.from_numpy(f.keypoints)[None],
+                "descriptors": torch.from_numpy(np.ascontiguousarray(f.descriptors))[None],
+                "image_size": torch.tensor([f.image_size], dtype=torch.float32)}
+
+    with torch.inference_mode():
+        out = matcher.model()({"image0": inputs(f0), "image1": inputs(f1)})
+    return out["matches0"][0].numpy(), out["matching_scores0"][0].numpy()
+
+
+@pytest.fixture(scope="module")
+def disk_pairs(fetched):
+    """DISK on a textured image and two warps of it (rotation + zoom): (features, homographies)."""
+    image = texture(240, 320, 5)
+    warps = [np.vstack([cv2.getRotationMatrix2D((160, 120), angle, scale), [0, 0, 1]])
+             for angle, scale in ((20, 0.9), (-10, 1.1))]
+    extractor = EXTRACTORS.load("disk")(max_keypoints=600, resize_max=None)
+    features = extractor.extract([image] + [cv2.warpPerspective(image, H, (320, 240)) for H in warps])
+    return features, warps
+
+
+@pytest.mark.parametrize("name", ["disk", "xfeat"])
+def test_runner_gives_kornias_matches_with_each_image_prepared_once(fetched, disk_pairs, name):
+    if name == "disk":
+        (a, b, c), _ = disk_pairs
+    else:
+        extractor = EXTRACTORS.load("xfeat")(max_keypoints=400, resize_max=None)
+        a, b, c = extractor.extract([texture(240, 320, 5), texture(240, 320, 5)[:, ::-1].copy(), texture(200, 300, 6)])
+    matcher = MATCHERS.load("lightglue")()
+    matcher.check_features({"name": name})
+    runner = matcher.runner()
+    for f0, f1 in [(a, b), (a, c), (b, c), (a, b)]:  # a and b come back from the prepared-image cache
+        expected = kornia_forward(matcher, f0, f1)
+        got = runner.match(f0, f1)
+        np.testing.assert_array_equal(got[0], expected[0])
+        np.testing.assert_array_equal(got[1], expected[1])
+        assert got[0].dtype == np.int32 and got[1].dtype == np.float32
+    assert len(runner._prepared) == 3
+    assert np.sum(runner.match(a, b)[0] > -1) > 20
+
+
+def test_keypoint_subset_matches_index_the_original_keypoints(fetched, disk_pairs, tmp_path):
+    from nocvl.io.h5 import KEYPOINTS, ResumableH5Writer, read_matches
+    from nocvl.matching.base import match_pairs
+
+    (a, b, c), warps = disk_pairs
+    features = tmp_path / "features.h5"
+    with ResumableH5Writer(features, KEYPOINTS) as writer:
+        for name, f in zip(["query/a.jpg", "db/b.jpg", "db/c.jpg"], (a, b, c)):
+            writer.add(name, f.to_h5())
+    rng = np.random.default_rng(0)
+    subsets = {name: np.sort(rng.choice(len(f), len(f) // 2, replace=False))
+               for name, f in (("db/b.jpg", b), ("db/c.jpg", c))}
+    pairs = [("query/a.jpg", "db/b.jpg"), ("query/a.jpg", "db/c.jpg")]
+    matcher = MATCHERS.load("lightglue")()
+    matcher.check_features({"name": "disk"})
+    full, part = tmp_path / "full.h5", tmp_path / "part.h5"
+    assert match_pairs(matcher, features, pairs, full) == 2
+    assert match_pairs(matcher, features, pairs, part, subsets=subsets) == 2
+    with h5py.File(full) as handle_full, h5py.File(part) as handle_part:
+        for (q, db), H, f1 in zip(pairs, warps, (b, c)):
+            everything, _ = read_matches(handle_full, q, db)
+            subset, _ = read_matches(handle_part, q, db)
+            assert len(subset) > 30
+            assert np.isin(subset[:, 1], subsets[db]).all()  # only kept keypoints, by their original index
+            # Geometrically right, in the original keypoints' coordinates.
+            matches0 = np.full(len(a), -1)
+            matches0[subset[:, 0]] = subset[:, 1]
+            assert np.mean(transfer_error(H, a, f1, matches0) < 3) >= 0.9
+            # Most full matches that land on a kept keypoint are found again.
+            kept = everything[np.isin(everything[:, 1], subsets[db])]
+            again = {tuple(row) for row in subset.tolist()}
+            assert np.mean([tuple(row) in again for row in kept.tolist()]) >= 0.8
+            # The reverse direction reads back consistently (hloc layout).
+            reverse, _ = read_matches(handle_part, db, q)
+            assert {tuple(r) for r in reverse[:, ::-1].tolist()} == again
+
+
+@pytest.mark.slow
+def test_matching_is_deterministic_and_workers_give_the_same_matches(fetched, disk_pairs):
+    (a, b, c), _ = disk_pairs
+    pairs = [(a, b), (a, c), (b, c)]
+    one = MATCHERS.load("lightglue")()
+    one.check_features({"name": "disk"})
+    first = one.match(pairs)
+    one._runner = None  # a new cache: recomputed from scratch
+    again = one.match(pairs)
+    two = MATCHERS.load("lightglue")(workers=2)
+    two.check_features({"name": "disk"})
+    try:
+        parallel = two.match(pairs + [(a, LocalFeatures(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32),
+                                                          np.zeros(0, np.float32), (320, 240)))])
+    finally:
+        two.close()
+    assert np.all(parallel[3][0] == -1)
+    for x, y, z in zip(first, again, parallel):
+        np.testing.assert_array_equal(x[0], y[0])
+        np.testing.assert_array_equal(x[0], z[0])
+        np.testing.assert_array_equal(x[1], z[1])
+    # workers change nothing the cache key depends on; db_3d_only does
+    assert two.identity() == one.identity()
+    assert MATCHERS.load("lightglue")(db_3d_only=True).identity() != MATCHERS.load("lightglue")().identity()
+    with pytest.raises(ConfigError, match="workers"):
+        MATCHERS.load("lightglue")(workers=0)
+
+
+def test_database_keypoints_with_3d_points_localize_as_well_as_all(tmp_path):
+    """Localization-aware matching on a triangulated scene: the subset is the keypoints with
+    a 3-D point, matches index the original keypoints, the pose is as accurate."""
+    import itertools
+
+    from nocvl.config import LocalizationConfig
+    from nocvl.datasets.base import Query
+    from nocvl.evaluate import pose_errors
+    from nocvl.io.h5 import read_matches
+    from nocvl.localize import ReferenceIndex, localize_query
+    from nocvl.matching.base import keypoints_with_3d, match_pairs
+    from nocvl.matching.mnn import MutualNNMatcher
+    from nocvl.sfm.triangulate import triangulate_reference
+    from scene_helpers import CAMERA, Scene, look_pose
+
+    scene = Scene()
+    query_pose = look_pose([0.4, 0.3, 1.5], 3.0)
+    features = tmp_path / "features.h5"
+    scene.write_features(features, {"query/q.jpg": query_pose})
+    db_pairs = list(itertools.combinations(sorted(scene.db_poses), 2))
+    full, part = tmp_path / "full.h5", tmp_path / "part.h5"
+    match_pairs(MutualNNMatcher(ratio=None), features, db_pairs, full)
+    model = triangulate_reference(scene.reference(), tmp_path, features, full, db_pairs, tmp_path / "model")
+    subsets = keypoints_with_3d(model)
+    index = ReferenceIndex(model)
+    assert set(subsets) == set(scene.db_poses)
+    for name, keep in subsets.items():
+        np.testing.assert_array_equal(keep, np.flatnonzero(index.point_rows[name] >= 0))
+    query_pairs = [("query/q.jpg", n) for n in sorted(scene.db_poses)]
+    match_pairs(MutualNNMatcher(ratio=None), features, query_pairs, full)
+    match_pairs(MutualNNMatcher(ratio=None), features, query_pairs, part, subsets=subsets)
+    query = Query("query/q.jpg", CAMERA, "day")
+    results = {}
+    with h5py.File(features) as f, h5py.File(full) as m_full, h5py.File(part) as m_part:
+        for label, matches in (("full", m_full), ("part", m_part)):
+            results[label] = localize_query(query, sorted(scene.db_poses), index, f, matches, LocalizationConfig())
+        for q, db in query_pairs:
+            subset, _ = read_matches(m_part, q, db)
+            assert len(subset) and np.isin(subset[:, 1], subsets[db]).all()
+    for result in results.values():
+        assert result.localized and result.num_inliers > 100
+        position, rotation = pose_errors(result.pose, query_pose)
+        assert position < 0.01 and rotation < 0.1
+    assert results["part"].num_correspondences >= 0.95 * results["full"].num_correspondences

@@ -4,13 +4,18 @@ matches.h5 follows hloc: per pair a group ``pair_key(name0, name1)`` with ``matc
 (N0,) int32, the index into name1's keypoints or -1, and ``matching_scores0`` (N0,).
 A pair and its reverse are the same work: the step keeps one direction, and readers
 swap on the fly (:func:`nocvl.io.h5.read_matches`).
+
+``match_pairs(..., subsets=...)`` gives the matcher only some keypoints of some images
+(localization-aware matching: the database keypoints that carry a 3-D point, see
+:func:`keypoints_with_3d`) and writes matches that index the original keypoints, so the
+file keeps the hloc layout.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
 from pathlib import Path
-from typing import Any, Iterable, Protocol
+from typing import Any, Iterable, Mapping, Protocol
 
 import h5py
 import numpy as np
@@ -50,21 +55,63 @@ def stored_pair_keys(done: set[str]) -> set[frozenset[str]]:
 
 
 class FeatureCache:
-    """The most recently used features, since one image appears in many pairs."""
+    """The most recently used features, since one image appears in many pairs; an image
+    with a subset gets only those keypoints, in the subset's order."""
 
-    def __init__(self, handle: h5py.File, capacity: int = 256):
+    def __init__(self, handle: h5py.File, capacity: int = 256,
+                 subsets: Mapping[str, np.ndarray] | None = None):
         self.handle = handle
         self.capacity = capacity
+        self.subsets = subsets or {}
         self._items: OrderedDict[str, LocalFeatures] = OrderedDict()
 
     def __getitem__(self, name: str) -> LocalFeatures:
         if name in self._items:
             self._items.move_to_end(name)
         else:
-            self._items[name] = read_features(self.handle, name)
+            features = read_features(self.handle, name)
+            if name in self.subsets:
+                features = subset_features(features, self.subsets[name])
+            self._items[name] = features
             if len(self._items) > self.capacity:
                 self._items.popitem(last=False)
         return self._items[name]
+
+
+def subset_features(features: LocalFeatures, keep: np.ndarray) -> LocalFeatures:
+    """The keypoints ``keep`` (indices) of ``features``, with their descriptors, scores and extras."""
+    keep = np.asarray(keep, dtype=np.int64)
+    count = len(features)
+    if len(keep) and (keep.min() < 0 or keep.max() >= count):
+        raise ValueError(f"keypoint subset indexes {keep.min()}..{keep.max()} of {count} keypoints")
+    extras = {k: v[keep] if getattr(v, "shape", ())[:1] == (count,) else v for k, v in features.extras.items()}
+    return LocalFeatures(features.keypoints[keep], features.descriptors[keep], features.scores[keep],
+                         features.image_size, extras)
+
+
+def to_original_indices(
+    matches0: np.ndarray, scores0: np.ndarray, count0: int, keep0: np.ndarray | None, keep1: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Matches of subset keypoints → (matches0 (count0,), scores0 (count0,)) over the original keypoints."""
+    if keep0 is None and keep1 is None:
+        return matches0, scores0
+    valid = matches0 > -1
+    targets = matches0[valid] if keep1 is None else np.asarray(keep1, np.int64)[matches0[valid]]
+    rows = np.arange(len(matches0)) if keep0 is None else np.asarray(keep0, np.int64)
+    full_matches = np.full(count0, -1, np.int32)
+    full_scores = np.zeros(count0, np.float32)
+    full_matches[rows[valid]] = targets
+    full_scores[rows] = scores0
+    return full_matches, full_scores
+
+
+def keypoints_with_3d(reconstruction: Any) -> dict[str, np.ndarray]:
+    """Per image of a COLMAP model whose points2D are its features' keypoints (the
+    re-triangulated reference model), the indices of the keypoints that carry a 3-D point."""
+    return {
+        image.name: np.flatnonzero([point.has_point3D() for point in image.points2D]).astype(np.int64)
+        for image in reconstruction.images.values()
+    }
 
 
 def match_pairs(
@@ -73,8 +120,13 @@ def match_pairs(
     pairs: Iterable[tuple[str, str]],
     output: Path,
     batch_size: int = 16,
+    subsets: Mapping[str, np.ndarray] | None = None,
 ) -> int:
-    """Match every pair not yet in ``output`` (either direction); returns the count."""
+    """Match every pair not yet in ``output`` (either direction); returns the count.
+
+    ``subsets``: image name → indices of the only keypoints of that image the matcher
+    sees; the matches written still index the image's original keypoints."""
+    subsets = subsets or {}
     with ResumableH5Writer(output, MATCHES) as writer:
         done = stored_pair_keys(writer.done())
         todo = [
@@ -86,12 +138,18 @@ def match_pairs(
         # Group pairs by their first image so the cache hits and batches share features.
         todo.sort()
         with open_for_reading(features, "local features") as handle:
-            cache = FeatureCache(handle)
+            cache = FeatureCache(handle, subsets=subsets)
+            counts: dict[str, int] = {}
             progress = tqdm(total=len(todo), desc="matching", unit="pair", leave=False)
             for start in range(0, len(todo), batch_size):
                 batch = todo[start : start + batch_size]
                 results = matcher.match([(cache[a], cache[b]) for a, b in batch])
                 for (a, b), (matches0, scores0) in zip(batch, results):
+                    if a in subsets or b in subsets:
+                        if a not in counts:
+                            counts[a] = int(handle[a]["keypoints"].shape[0])
+                        matches0, scores0 = to_original_indices(
+                            matches0, scores0, counts[a], subsets.get(a), subsets.get(b))
                     writer.add(
                         pair_key(a, b),
                         {"matches0": matches0.astype(np.int32),

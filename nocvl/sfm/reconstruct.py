@@ -22,7 +22,7 @@ from ..errors import ConfigError, NocvlError
 from ..features.base import LocalFeatureExtractor, extract_features
 from ..io.h5 import open_for_reading, read_matches
 from ..io.text import write_pairs
-from ..matching.base import Matcher, match_pairs
+from ..matching.base import Matcher, match_pairs, unique_pairs
 from .model import quiet_colmap, write_model
 
 PAIRS = ("exhaustive", "retrieval")
@@ -49,7 +49,8 @@ def exhaustive_pairs(names: Sequence[str]) -> list[tuple[str, str]]:
 def retrieval_image_pairs(
     image_root: Path, names: Sequence[str], workdir: Path, config: ReconstructionConfig
 ) -> list[tuple[str, str]]:
-    """Each image with its ``num_pairs`` nearest other images by global descriptor."""
+    """Each image with its ``num_pairs`` nearest other images by global descriptor, each
+    unordered pair once: COLMAP's database holds one match list per image pair."""
     from ..retrieval import RETRIEVERS
     from ..retrieval.base import extract_global_descriptors
     from ..retrieval.search import retrieval_pairs
@@ -59,8 +60,7 @@ def retrieval_image_pairs(
     identity = retriever.identity()
     path = workdir / f"global-{identity['name']}-{stable_hash(identity)}.h5"
     extract_global_descriptors(retriever, image_root, names, path)
-    ranked = retrieval_pairs(names, names, path, path, config.num_pairs + 1)
-    return [(a, b) for a, b in ranked if a != b]
+    return unique_pairs(retrieval_pairs(names, names, path, path, config.num_pairs + 1))
 
 
 def _write_database(
