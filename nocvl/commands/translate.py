@@ -37,6 +37,10 @@ def run(args: argparse.Namespace) -> int:
         from ..training.groups import first_groups, images_of
 
         names = images_of(first_groups(list_images(args.src, "."), groups_config(args), args.groups_num, args.src))
+    if args.generator == "cut":
+        from ..features.learned import configure_torch_threads
+
+        configure_torch_threads()  # every core, unless NOCVL_THREADS / OMP_NUM_THREADS says otherwise
     translator = make_translator(args.generator, args.weights, parse_options(args.generator_opt, "--generator-opt"),
                                  args.device)
     written = translate_folder(translator, args.src, args.dst, args.batch_size, names, args.overwrite)
