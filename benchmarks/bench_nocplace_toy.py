@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import asdict, dataclass, replace
@@ -55,8 +56,10 @@ class Recipe:
     # 20 m cells and 60° bins: coarser classes than CosPlace's (10 m, 30°) learn faster from
     # scratch; N = 1, L = 2: two groups of ≈ 120 classes, ≈ 40 images each
     groups: GroupsConfig = GroupsConfig(M=20, alpha=60, N=1, L=2, min_images_per_class=5)
-    day_epochs: int = 12
-    day_iterations: int = 50
+    # 8 × 40 iterations: within the issue's 60 minutes on the shared 2-core machine (12 × 50
+    # took 62 minutes at a load average of 4–6; validation recall@1 had levelled off by then)
+    day_epochs: int = 8
+    day_iterations: int = 40
     day_lr: float = 1e-3
     day_augmentation: Augmentation = Augmentation(0.5, 0.5, 0.3, 0.0, 0.3)  # CosPlace's, milder, no hue
     night_iterations: int = 120
@@ -108,8 +111,48 @@ def evaluate(label: str, retrieval: ComponentConfig, db_retrieval: ComponentConf
     return Pipeline(config, log=log).run().metrics
 
 
-def row(label: str, metrics: dict) -> dict:
-    out = {"model": label}
+def photometric_night_recall(dataset, models: dict[str, tuple[ComponentConfig, ComponentConfig]], work: Path
+                             ) -> dict[str, float]:
+    """Recall@1 of photometric night copies of the benchmark's day queries (seed 3: other draws
+    than the training copies', the same night *style*), each model pair (queries, database):
+    how much of NocPlace's gain survives when the test night is the one it was trained for."""
+    import numpy as np
+    import pycolmap
+
+    from nocvl.evaluate import recall_at, retrieval_positives
+    from nocvl.images import read_image
+    from nocvl.pipeline import create
+    from nocvl.retrieval import RETRIEVERS
+    from nocvl.retrieval.search import top_n
+
+    day = [q for q in dataset.queries if q.condition == "day"]
+    folder = work / "benchmark-photometric-night"
+    translate_folder(PhotometricTranslator(PhotometricConfig(seed=3)), dataset.image_root, folder,
+                     names=[q.name for q in day])
+    reference = pycolmap.Reconstruction(str(dataset.reference_model))
+    centers = {image.name: np.asarray(image.projection_center()) for image in reference.images.values()}
+    db_images = [read_image(dataset.image_root / name) for name in dataset.database]
+    night_images = [read_image(folder / q.name) for q in day]
+    described: dict[tuple[str, str], np.ndarray] = {}
+
+    def describe(component: ComponentConfig, kind: str, images: list) -> np.ndarray:
+        key = (json.dumps(asdict(component), sort_keys=True), kind)
+        if key not in described:
+            described[key] = create(RETRIEVERS, component).describe(images)
+        return described[key]
+
+    recalls = {}
+    for label, (query_model, db_model) in models.items():
+        _, ranked = top_n(describe(query_model, "night", night_images), describe(db_model, "db", db_images), 1)
+        positives = [retrieval_positives(dataset.ground_truth[q.name].center,
+                                         [dataset.database[i] for i in row if i >= 0], centers)
+                     for q, row in zip(day, ranked)]
+        recalls[label] = recall_at(positives, (1,))["1"]
+    return recalls
+
+
+def row(label: str, metrics: dict, photometric: float) -> dict:
+    out = {"model": label, "photometric night R@1": photometric}
     for split in ("day", "night"):
         out[f"{split} R@1"] = metrics["retrieval"][split]["recall"]["1"]
         for top, splits in metrics["localization"].items():
@@ -120,12 +163,15 @@ def row(label: str, metrics: dict) -> dict:
 def table(rows: list[dict]) -> str:
     head = " / ".join(f"({m}m,{d:g}°)" for m, d in THRESHOLDS)
     tops = [key.split(" ", 1)[1] for key in rows[0] if key.startswith("day top")]
-    lines = [f"{'model':<34} {'day R@1':>8} {'night R@1':>9}   " + "   ".join(f"{t} day {head}  {t} night"
-                                                                          for t in tops[-1:])]
+    lines = [f"{'model':<34} {'day R@1':>8} {'night R@1':>9} {'photometric':>11}   "
+             + "   ".join(f"{t} day {head}  {t} night" for t in tops[-1:])]
     for r in rows:
         cells = "   ".join(" / ".join(f"{v:5.1f}" for v in r[f"day {t}"]) + "   " +
                            " / ".join(f"{v:5.1f}" for v in r[f"night {t}"]) for t in tops[-1:])
-        lines.append(f"{r['model']:<34} {r['day R@1']:8.1f} {r['night R@1']:9.1f}   {cells}")
+        lines.append(f"{r['model']:<34} {r['day R@1']:8.1f} {r['night R@1']:9.1f} "
+                     f"{r['photometric night R@1']:11.1f}   {cells}")
+    lines.append("night: the renderer's night queries (the benchmark); photometric: R@1 of photometric night "
+                 "copies of the day queries (the training night's style, other draws)")
     lines.append("")
     lines.append(f"{'localization, all top-N':<34} " + "   ".join(f"{t}: day | night" for t in tops))
     for r in rows:
@@ -140,8 +186,10 @@ def criteria(day: dict, noc: dict, pdc: dict) -> list[str]:
     for label, other in (("NocPlace", noc), ("NocPlace + PDC", pdc)):
         gain = other["night R@1"] - day["night R@1"]
         drop = day["day R@1"] - other["day R@1"]
+        photometric = other["photometric night R@1"] - day["photometric night R@1"]
         lines.append(f"{label:<16} night R@1 {gain:+5.1f} points (need ≥ +10: {'yes' if gain >= 10 else 'NO'}), "
-                     f"day R@1 {-drop:+5.1f} points (need ≥ −3: {'yes' if drop <= 3 else 'NO'})")
+                     f"day R@1 {-drop:+5.1f} points (need ≥ −3: {'yes' if drop <= 3 else 'NO'}); "
+                     f"photometric night R@1 {photometric:+5.1f} points")
     return lines
 
 
@@ -178,8 +226,11 @@ def main() -> None:
     if args.flops:
         print_flops()
         return
+    from nocvl.features.learned import configure_torch_threads
+
+    threads = configure_torch_threads()  # every core, or NOCVL_THREADS / OMP_NUM_THREADS
     recipe, watch = replace(Recipe(), **parse_options(args.recipe_opt, "--recipe-opt")), Stopwatch()
-    started = time.perf_counter()
+    started, load_before = time.perf_counter(), os.getloadavg()[0]
     dataset = watch("benchmark city (generated once)", SYNTHETIC.load, args.data_root, scale=recipe.scale)
     area = watch("training area (generated once)", generate_training_area, args.work / "area",
                  TrainingAreaConfig(cities=recipe.cities, image_size=recipe.size))
@@ -202,15 +253,20 @@ def main() -> None:
         ikt=IktConfig(recipe.ikt), **common), log)
     day_model = geoloc("cosplace", Path(day["best_model"]), recipe)
     noc_model = geoloc("nocplace", Path(noc["best_model"]), recipe)
-    results = [
-        row("day model (CosPlace objective)", watch("evaluate: day model", evaluate, "day", day_model, None, args, recipe)),
-        row(f"NocPlace (IKT {recipe.ikt})", watch("evaluate: NocPlace", evaluate, "nocplace", noc_model, None, args, recipe)),
-        row("NocPlace + PDC (database: day)", watch("evaluate: PDC", evaluate, "pdc", noc_model, day_model, args, recipe)),
-    ]
+    runs = {"day model (CosPlace objective)": ("day", day_model, None),
+            f"NocPlace (IKT {recipe.ikt})": ("nocplace", noc_model, None),
+            "NocPlace + PDC (database: day)": ("pdc", noc_model, day_model)}
+    metrics = {label: watch(f"evaluate: {name}", evaluate, name, model, db_model, args, recipe)
+               for label, (name, model, db_model) in runs.items()}
+    photometric = watch("evaluate: photometric night copies of the day queries", photometric_night_recall, dataset,
+                        {label: (model, db_model or model) for label, (_, model, db_model) in runs.items()}, args.work)
+    results = [row(label, metrics[label], photometric[label]) for label in runs]
     total = time.perf_counter() - started
     text = "\n".join([
         f"benchmark: {dataset.name}, scale {recipe.scale}: {len(dataset.database)} database images, "
         f"{len(dataset.queries)} queries; recipe {json.dumps(asdict(recipe), default=str)}",
+        f"torch threads {threads}; load average {load_before:.1f} at the start, {os.getloadavg()[0]:.1f} at the end "
+        f"({os.cpu_count()} cores)",
         "", "seconds per step (this run; 'generated once' steps are cached on reruns):",
         *[f"  {seconds:8.1f}  {label}" for label, seconds in watch.rows], f"  {total:8.1f}  total", "",
         table(results), "", *criteria(*results)])

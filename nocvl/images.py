@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Iterable, Iterator, Sequence, TypeVar
 
 import cv2
 import numpy as np
 
 from .errors import MissingFileError, NocvlError
+
+T = TypeVar("T")
 
 
 def read_image(path: Path | str, grayscale: bool = False) -> np.ndarray:
@@ -36,3 +38,26 @@ def iter_images(
                 pending.append(pool.submit(read_image, root / names[index + prefetch], grayscale))
             pending[index] = None  # type: ignore[call-overload]  # free the decoded image
             yield name, image
+
+
+def chunks(items: Iterable[T], size: int) -> Iterator[list[T]]:
+    """Consecutive lists of ``size`` items (the last one shorter), read lazily: a model sees
+    a batch while the loader decodes the next images."""
+    chunk: list[T] = []
+    for item in items:
+        chunk.append(item)
+        if len(chunk) == size:
+            yield chunk
+            chunk = []
+    if chunk:
+        yield chunk
+
+
+def same_size_batches(images: Sequence[np.ndarray], size: int) -> Iterator[list[int]]:
+    """Indices of ``images`` in batches of at most ``size`` images of one shape each: a
+    network sees every image at its own resolution, with no padding and no cropping."""
+    by_shape: dict[tuple[int, ...], list[int]] = {}
+    for index, image in enumerate(images):
+        by_shape.setdefault(image.shape, []).append(index)
+    for indices in by_shape.values():
+        yield from chunks(indices, size)

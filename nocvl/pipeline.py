@@ -369,6 +369,7 @@ def format_table(metrics: dict[str, Any]) -> str:
         files = ", ".join(f"results_top{top[3:]}.txt" for top, _ in by_n) or "the results files"
         lines.append(f"no ground truth for {metrics['dataset']}: the poses are in {files} "
                      "(submit them where the dataset has a benchmark server)")
+        return "\n".join(lines)
     lines.append(f"{'split':<10} {'queries':>7}  {'':<8} {head}")
     for split in splits:
         for top, rows in by_n:

@@ -83,6 +83,7 @@ def test_images_only_scene_is_reconstructed_and_the_night_photo_localized(sacre_
     folder = outputs / "sacre_coeur" / RUN
     assert "reconstruction: 10 of 10 images registered" in log
     assert "no ground truth for sacre_coeur" in table and "results_top1.txt, results_top10.txt" in table
+    assert "queries" not in table  # no table header without rows
     manifest = json.loads((folder / "manifest.json").read_text())
     model = pycolmap.Reconstruction(manifest["reference_model"])
     assert model.num_reg_images() >= 8 and model.num_points3D() >= 200

@@ -12,7 +12,7 @@ from typing import Any, Iterable, Protocol
 import numpy as np
 from tqdm import tqdm
 
-from ..images import iter_images
+from ..images import chunks, iter_images
 from ..io.h5 import GLOBAL_DESCRIPTOR, ResumableH5Writer
 
 
@@ -46,19 +46,9 @@ def extract_global_descriptors(
     with ResumableH5Writer(output, GLOBAL_DESCRIPTOR) as writer:
         done = writer.done()
         todo = [name for name in dict.fromkeys(names) if name not in done]
-        batch: list[tuple[str, np.ndarray]] = []
-
-        def flush() -> None:
+        loaded = tqdm(iter_images(image_root, todo), total=len(todo), desc=description, unit="img", leave=False)
+        for batch in chunks(loaded, batch_size):
             descriptors = retriever.describe([image for _, image in batch])
             for (name, _), descriptor in zip(batch, descriptors):
                 writer.add(name, {GLOBAL_DESCRIPTOR: descriptor.astype(np.float32)})
-            batch.clear()
-
-        for name, image in tqdm(iter_images(image_root, todo), total=len(todo), desc=description,
-                                unit="img", leave=False):
-            batch.append((name, image))
-            if len(batch) == batch_size:
-                flush()
-        if batch:
-            flush()
     return len(todo)

@@ -24,6 +24,7 @@ from torch import nn
 
 from ..errors import ConfigError, MissingFileError, NocvlError
 from ..features.base import resize_max
+from ..images import same_size_batches
 from ..weights import checkpoint_dir, sha256_of
 from .backbones import RESNET_BLOCKS, canonical_backbone, geoloc_backbone
 
@@ -275,16 +276,10 @@ class GeoLocRetriever:
         """Batches images of equal size together; every descriptor comes from its own
         image at its own resolution (no padding, no cropping)."""
         resized = [resize_max(image, self.config.resize_max)[0] for image in images]
-        by_size: dict[tuple[int, ...], list[int]] = {}
-        for index, image in enumerate(resized):
-            by_size.setdefault(image.shape, []).append(index)
         output = np.zeros((len(images), self.dim), np.float32)
         with torch.inference_mode():
-            for indices in by_size.values():
-                for start in range(0, len(indices), self.config.batch_size):
-                    chunk = indices[start:start + self.config.batch_size]
-                    descriptors = self.network(self.to_tensor([resized[i] for i in chunk]))
-                    output[chunk] = descriptors.numpy()
+            for chunk in same_size_batches(resized, self.config.batch_size):
+                output[chunk] = self.network(self.to_tensor([resized[i] for i in chunk])).numpy()
         return output
 
 

@@ -50,7 +50,7 @@ from ..datasets.colmap_scene import list_images
 from ..errors import ConfigError, MissingFileError
 from ..evaluate import recall_at, retrieval_positives
 from ..features.base import resize_max
-from ..images import iter_images, read_image
+from ..images import iter_images, read_image, same_size_batches
 from ..io.atomic import atomic_path, write_json, write_text
 from ..io.h5 import GLOBAL_DESCRIPTOR, open_for_reading
 from ..retrieval.backbones import canonical_backbone
@@ -330,16 +330,11 @@ class Encoder:
 
     def describe(self, images: list[np.ndarray]) -> np.ndarray:
         resized = [self.resize(image) for image in images]
-        by_size: dict[tuple[int, ...], list[int]] = {}
-        for index, image in enumerate(resized):
-            by_size.setdefault(image.shape, []).append(index)
         output = np.zeros((len(images), self.dim), np.float32)
         with torch.inference_mode():
-            for indices in by_size.values():
-                for begin in range(0, len(indices), self.batch_size):
-                    chunk = indices[begin:begin + self.batch_size]
-                    batch = self.normalise(to_batch([resized[i] for i in chunk], self.device))
-                    output[chunk] = self.network(batch).float().cpu().numpy()
+            for chunk in same_size_batches(resized, self.batch_size):
+                batch = self.normalise(to_batch([resized[i] for i in chunk], self.device))
+                output[chunk] = self.network(batch).float().cpu().numpy()
         return output
 
 

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from ..datasets.colmap_scene import list_images
 from ..errors import ConfigError, MissingFileError, NocvlError
-from ..images import iter_images
+from ..images import chunks, iter_images
 from ..io.atomic import atomic_path, write_json
 from .photometric import PhotometricConfig, image_rng, night_style
 
@@ -144,20 +144,11 @@ def translate_folder(translator: Translator, src: Path | str, dst: Path | str, b
     dst.mkdir(parents=True, exist_ok=True)
     check_manifest(dst, translator.identity(), overwrite)
     todo = [name for name in names if overwrite or not (dst / name).exists()]
-    batch: list[tuple[str, np.ndarray]] = []
-
-    def flush() -> None:
+    loaded = tqdm(iter_images(src, todo), total=len(todo), desc="translate", unit="img", leave=False)
+    for batch in chunks(loaded, batch_size):
         nights = translator.translate([image for _, image in batch], [name for name, _ in batch])
         for (name, image), night in zip(batch, nights):
             if night.shape != image.shape:
                 raise NocvlError(f"the translator changed the size of {name} from {image.shape} to {night.shape}")
             write_image(dst / name, night)
-        batch.clear()
-
-    for name, image in tqdm(iter_images(src, todo), total=len(todo), desc="translate", unit="img", leave=False):
-        batch.append((name, image))
-        if len(batch) == batch_size:
-            flush()
-    if batch:
-        flush()
     return len(todo)
