@@ -148,6 +148,20 @@ def test_duplicates_keep_the_newest_run_and_options_split_methods(tmp_path):
     assert not any("70" in cell or "71" in cell for row in rows for cell in row)
 
 
+def test_dataset_options_make_another_benchmark(tmp_path):
+    root = tmp_path / "outputs"
+    write_run(root, "synthetic", "vlad+sift+mnn", "2026-01-01T10:00:00+00:00", vlad("s"), base=20)
+    small = write_run(tmp_path / "small", "synthetic", "vlad+sift+mnn", "2026-01-02T10:00:00+00:00", vlad("s"), base=60)
+    metrics = json.loads((small / "metrics.json").read_text())
+    metrics["config"]["dataset_options"] = {"scale": 0.3}
+    (small / "metrics.json").write_text(json.dumps(metrics))
+    names, rows = cells(localization_table(find_runs([root, tmp_path / "small"])))
+    (row,) = rows  # one method, two benchmarks: the newer small city does not replace the full one
+    record = dict(zip(names, row))
+    assert record["synthetic night top-1"] == "*21.0* / *31.0* / *41.0*"
+    assert record["synthetic (scale=0.3) night top-1"] == "*61.0* / *71.0* / *81.0*"
+
+
 def test_markdown_bolds_best_values(two_methods):
     text = to_markdown(localization_table(find_runs([two_methods])))
     table = [line for line in text.splitlines() if line.startswith("|")]

@@ -52,7 +52,12 @@ class RunRecord:
 
     @property
     def dataset(self) -> str:
-        return self.metrics["dataset"]
+        """The dataset's name, with the options it was made with (``synthetic (scale=0.3)``):
+        the same name under other options is another benchmark, never the same column."""
+        options = (self.metrics.get("config") or {}).get("dataset_options") or {}
+        if not options:
+            return self.metrics["dataset"]
+        return f"{self.metrics['dataset']} ({', '.join(f'{k}={v}' for k, v in sorted(options.items()))})"
 
     @property
     def name(self) -> str:
