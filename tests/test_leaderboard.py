@@ -155,8 +155,14 @@ def test_dataset_options_make_another_benchmark(tmp_path):
     metrics = json.loads((small / "metrics.json").read_text())
     metrics["config"]["dataset_options"] = {"scale": 0.3}
     (small / "metrics.json").write_text(json.dumps(metrics))
-    names, rows = cells(localization_table(find_runs([root, tmp_path / "small"])))
+    default = write_run(tmp_path / "explicit", "synthetic", "vlad+sift+mnn", "2026-01-01T09:00:00+00:00",
+                        vlad("s"), base=0)
+    metrics = json.loads((default / "metrics.json").read_text())
+    metrics["config"]["dataset_options"] = {"scale": 1.0}  # the default, given explicitly: the same benchmark
+    (default / "metrics.json").write_text(json.dumps(metrics))
+    names, rows = cells(localization_table(find_runs([root, tmp_path / "small", tmp_path / "explicit"])))
     (row,) = rows  # one method, two benchmarks: the newer small city does not replace the full one
+    assert not any("scale=1.0" in name for name in names)
     record = dict(zip(names, row))
     assert record["synthetic night top-1"] == "*21.0* / *31.0* / *41.0*"
     assert record["synthetic (scale=0.3) night top-1"] == "*61.0* / *71.0* / *81.0*"

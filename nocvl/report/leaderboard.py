@@ -11,6 +11,7 @@ de-duplication, pivoting and best-per-column marks; the renderers only lay out s
 from __future__ import annotations
 
 import html
+import inspect
 import json
 import re
 from dataclasses import dataclass
@@ -54,7 +55,8 @@ class RunRecord:
     def dataset(self) -> str:
         """The dataset's name, with the options it was made with (``synthetic (scale=0.3)``):
         the same name under other options is another benchmark, never the same column."""
-        options = (self.metrics.get("config") or {}).get("dataset_options") or {}
+        options = non_default_options(self.metrics["dataset"],
+                                      (self.metrics.get("config") or {}).get("dataset_options") or {})
         if not options:
             return self.metrics["dataset"]
         return f"{self.metrics['dataset']} ({', '.join(f'{k}={v}' for k, v in sorted(options.items()))})"
@@ -62,6 +64,19 @@ class RunRecord:
     @property
     def name(self) -> str:
         return self.path.name
+
+
+def non_default_options(dataset: str, options: Mapping[str, Any]) -> dict[str, Any]:
+    """The options that make a run's dataset differ from the registered dataset's defaults
+    (``scale=1.0`` given explicitly is the default city, the same benchmark)."""
+    from ..datasets import DATASETS
+
+    try:
+        parameters = inspect.signature(DATASETS.load(dataset).load).parameters
+    except (NocvlError, TypeError, ValueError):  # not registered here: every option counts
+        return dict(options)
+    return {key: value for key, value in options.items()
+            if key not in parameters or parameters[key].default != value}
 
 
 REQUIRED_KEYS = {
