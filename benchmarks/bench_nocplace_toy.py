@@ -155,7 +155,8 @@ def row(label: str, metrics: dict, photometric: float) -> dict:
     out = {"model": label, "photometric night R@1": photometric}
     for split in ("day", "night"):
         out[f"{split} R@1"] = metrics["retrieval"][split]["recall"]["1"]
-        for top, splits in metrics["localization"].items():
+        # by N: a cached run's metrics.json comes back with its keys sorted as text (top10 < top5)
+        for top, splits in sorted(metrics["localization"].items(), key=lambda item: int(item[0][3:])):
             out[f"{split} {top}"] = splits[split]["success"]
     return out
 

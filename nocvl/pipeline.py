@@ -318,7 +318,7 @@ class Pipeline:
                                               [n for n in RECALL_NS if n <= self.config.num_pairs])}
                   for split, names in members.items() if any(n in positives for n in names)}
         return {"kind": "localization", "nocvl_version": __version__, "dataset": dataset.name,
-                "run": self.run_dir.name, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                "dataset_version": dataset.metadata.get("version"), "run": self.run_dir.name, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                 "run_key": run_key, **record, "thresholds": [list(t) for t in THRESHOLDS],
                 "localization": localization_metrics, "retrieval": recall,
                 "routing": {name: route for name, route in routes.items()} or None}

@@ -7,7 +7,8 @@ is correct when it lies within ``radius_m`` (25 m, inclusive) of the query in UT
 
 ``<output_root>/<dataset>/<run>/metrics.json``::
 
-    {"kind": "vpr", "dataset": …, "run": …, "created": ISO time, "config": {…},
+    {"kind": "vpr", "dataset": …, "dataset_version": generator version or null, "run": …,
+     "created": ISO time, "config": {…},
      "components": {"retrieval": identity[, "db_retrieval": identity]},
      "recall": {"<split>": {"num_queries": n, "recall": {"1": %, "5": %, "10": %, "20": %}}}, …}
 
@@ -116,7 +117,8 @@ class VprRun(Pipeline):
         if identities.get("db_retrieval") is not None:
             components["db_retrieval"] = identities["db_retrieval"]
         metrics = {
-            "kind": "vpr", "nocvl_version": __version__, "dataset": dataset.name, "run": self.run_dir.name,
+            "kind": "vpr", "nocvl_version": __version__, "dataset": dataset.name,
+            "dataset_version": dataset.metadata.get("version"), "run": self.run_dir.name,
             "created": datetime.now(timezone.utc).isoformat(timespec="seconds"), **record,
             "components": components, "recall": recall, "radius_m": config.radius_m,
             "num_database": len(dataset.database),

@@ -168,6 +168,18 @@ def test_dataset_options_make_another_benchmark(tmp_path):
     assert record["synthetic (scale=0.3) night top-1"] == "*61.0* / *71.0* / *81.0*"
 
 
+def test_generator_versions_are_other_benchmarks(tmp_path):
+    for version, base in ((3, 20), (4, 60)):
+        folder = write_run(tmp_path / f"v{version}", "synthetic", "vlad+sift+mnn",
+                           f"2026-01-0{version}T10:00:00+00:00", vlad("s"), base=base)
+        metrics = json.loads((folder / "metrics.json").read_text())
+        (folder / "metrics.json").write_text(json.dumps({**metrics, "dataset_version": version}))
+    names, (row,) = cells(localization_table(find_runs([tmp_path / "v3", tmp_path / "v4"])))
+    record = dict(zip(names, row))  # the newer version does not replace the older one's numbers
+    assert record["synthetic v3 night top-1"] == "*21.0* / *31.0* / *41.0*"
+    assert record["synthetic v4 night top-1"] == "*61.0* / *71.0* / *81.0*"
+
+
 def test_markdown_bolds_best_values(two_methods):
     text = to_markdown(localization_table(find_runs([two_methods])))
     table = [line for line in text.splitlines() if line.startswith("|")]

@@ -53,13 +53,17 @@ class RunRecord:
 
     @property
     def dataset(self) -> str:
-        """The dataset's name, with the options it was made with (``synthetic (scale=0.3)``):
-        the same name under other options is another benchmark, never the same column."""
+        """The dataset's name, with its generator version and the options it was made with
+        (``synthetic v4 (scale=0.3)``): the same name from another generator version or
+        under other options is another benchmark, never the same column."""
+        name = self.metrics["dataset"]
+        if self.metrics.get("dataset_version") is not None:
+            name += f" v{self.metrics['dataset_version']}"
         options = non_default_options(self.metrics["dataset"],
                                       (self.metrics.get("config") or {}).get("dataset_options") or {})
         if not options:
-            return self.metrics["dataset"]
-        return f"{self.metrics['dataset']} ({', '.join(f'{k}={v}' for k, v in sorted(options.items()))})"
+            return name
+        return f"{name} ({', '.join(f'{k}={v}' for k, v in sorted(options.items()))})"
 
     @property
     def name(self) -> str:
