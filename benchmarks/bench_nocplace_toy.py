@@ -37,7 +37,7 @@ from nocvl.datasets.colmap_scene import list_images
 from nocvl.datasets.synthetic import SYNTHETIC
 from nocvl.datasets.synthetic.training import TrainingAreaConfig, generate_training_area
 from nocvl.evaluate import THRESHOLDS
-from nocvl.pipeline import Pipeline
+from nocvl.pipeline import Pipeline, RunResult, create, localization_by_n
 from nocvl.training.groups import GroupsConfig, first_groups, images_of
 from nocvl.training.losses import IktConfig
 from nocvl.training.photometric import PhotometricConfig
@@ -108,22 +108,22 @@ def evaluate(label: str, retrieval: ComponentConfig, db_retrieval: ComponentConf
     config = RunConfig(dataset="synthetic", retrieval=retrieval, db_retrieval=db_retrieval,
                        dataset_options={"scale": recipe.scale}, output_root=args.work / "runs",
                        pairs_root=args.work / "pairs", data_root=args.data_root, run_name=label)
-    return Pipeline(config, log=log).run().metrics
+    return Pipeline(config, log=log).run()
 
 
-def photometric_night_recall(dataset, models: dict[str, tuple[ComponentConfig, ComponentConfig]], work: Path
+def photometric_night_recall(dataset, models: dict[str, tuple[ComponentConfig, RunResult]], work: Path
                              ) -> dict[str, float]:
     """Recall@1 of photometric night copies of the benchmark's day queries (seed 3: other draws
-    than the training copies', the same night *style*), each model pair (queries, database):
-    how much of NocPlace's gain survives when the test night is the one it was trained for."""
+    than the training copies', the same night *style*), per label: the query model, and the
+    evaluation run whose database descriptors it searches (read back, not recomputed): how
+    much of NocPlace's gain survives when the test night is the one it was trained for."""
     import numpy as np
     import pycolmap
 
     from nocvl.evaluate import recall_at, retrieval_positives
     from nocvl.images import read_image
-    from nocvl.pipeline import create
     from nocvl.retrieval import RETRIEVERS
-    from nocvl.retrieval.search import top_n
+    from nocvl.retrieval.search import read_descriptors, top_n
 
     day = [q for q in dataset.queries if q.condition == "day"]
     folder = work / "benchmark-photometric-night"
@@ -131,19 +131,16 @@ def photometric_night_recall(dataset, models: dict[str, tuple[ComponentConfig, C
                      names=[q.name for q in day])
     reference = pycolmap.Reconstruction(str(dataset.reference_model))
     centers = {image.name: np.asarray(image.projection_center()) for image in reference.images.values()}
-    db_images = [read_image(dataset.image_root / name) for name in dataset.database]
     night_images = [read_image(folder / q.name) for q in day]
-    described: dict[tuple[str, str], np.ndarray] = {}
-
-    def describe(component: ComponentConfig, kind: str, images: list) -> np.ndarray:
-        key = (json.dumps(asdict(component), sort_keys=True), kind)
-        if key not in described:
-            described[key] = create(RETRIEVERS, component).describe(images)
-        return described[key]
-
+    described: dict[str, np.ndarray] = {}  # NocPlace's night copies serve two rows
     recalls = {}
-    for label, (query_model, db_model) in models.items():
-        _, ranked = top_n(describe(query_model, "night", night_images), describe(db_model, "db", db_images), 1)
+    for label, (query_model, run) in models.items():
+        key = json.dumps(asdict(query_model), sort_keys=True)
+        if key not in described:
+            described[key] = create(RETRIEVERS, query_model).describe(night_images)
+        manifest = json.loads((run.run_dir / "manifest.json").read_text())
+        database = read_descriptors(Path(manifest["global_descriptors"]["database"]), dataset.database)
+        _, ranked = top_n(described[key], database, 1)
         positives = [retrieval_positives(dataset.ground_truth[q.name].center,
                                          [dataset.database[i] for i in row if i >= 0], centers)
                      for q, row in zip(day, ranked)]
@@ -155,8 +152,7 @@ def row(label: str, metrics: dict, photometric: float) -> dict:
     out = {"model": label, "photometric night R@1": photometric}
     for split in ("day", "night"):
         out[f"{split} R@1"] = metrics["retrieval"][split]["recall"]["1"]
-        # by N: a cached run's metrics.json comes back with its keys sorted as text (top10 < top5)
-        for top, splits in sorted(metrics["localization"].items(), key=lambda item: int(item[0][3:])):
+        for top, splits in localization_by_n(metrics):
             out[f"{split} {top}"] = splits[split]["success"]
     return out
 
@@ -257,11 +253,11 @@ def main() -> None:
     runs = {"day model (CosPlace objective)": ("day", day_model, None),
             f"NocPlace (IKT {recipe.ikt})": ("nocplace", noc_model, None),
             "NocPlace + PDC (database: day)": ("pdc", noc_model, day_model)}
-    metrics = {label: watch(f"evaluate: {name}", evaluate, name, model, db_model, args, recipe)
-               for label, (name, model, db_model) in runs.items()}
+    evaluated = {label: watch(f"evaluate: {name}", evaluate, name, model, db_model, args, recipe)
+                 for label, (name, model, db_model) in runs.items()}
     photometric = watch("evaluate: photometric night copies of the day queries", photometric_night_recall, dataset,
-                        {label: (model, db_model or model) for label, (_, model, db_model) in runs.items()}, args.work)
-    results = [row(label, metrics[label], photometric[label]) for label in runs]
+                        {label: (model, evaluated[label]) for label, (_, model, _) in runs.items()}, args.work)
+    results = [row(label, evaluated[label].metrics, photometric[label]) for label in runs]
     total = time.perf_counter() - started
     text = "\n".join([
         f"benchmark: {dataset.name}, scale {recipe.scale}: {len(dataset.database)} database images, "

@@ -318,7 +318,8 @@ class Pipeline:
                                               [n for n in RECALL_NS if n <= self.config.num_pairs])}
                   for split, names in members.items() if any(n in positives for n in names)}
         return {"kind": "localization", "nocvl_version": __version__, "dataset": dataset.name,
-                "dataset_version": dataset.metadata.get("version"), "run": self.run_dir.name, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                "dataset_version": dataset.metadata.get("version"), "run": self.run_dir.name,
+                "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                 "run_key": run_key, **record, "thresholds": [list(t) for t in THRESHOLDS],
                 "localization": localization_metrics, "retrieval": recall,
                 "routing": {name: route for name, route in routes.items()} or None}
@@ -357,14 +358,19 @@ def metrics_csv(metrics: dict[str, Any]) -> str:
     return buffer.getvalue()
 
 
+def localization_by_n(metrics: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    """``metrics["localization"]`` items by N: metrics.json is written with sorted keys, so a
+    cached run reads them back as text order (top1, top10, top5)."""
+    return sorted(metrics["localization"].items(), key=lambda item: int(item[0][3:]))
+
+
 def format_table(metrics: dict[str, Any]) -> str:
     """The results table printed at the end of a run."""
     head = " / ".join(f"({m}m,{d:g}°)" for m, d in THRESHOLDS)
     lines = [f"{metrics['dataset']} — {metrics['run']}"]
     splits = sorted({s for rows in metrics["localization"].values() for s in rows},
                     key=lambda s: (s == "all", s))
-    # metrics.json is written with sorted keys: order top-N and recall@N by N, not as text.
-    by_n = sorted(metrics["localization"].items(), key=lambda item: int(item[0][3:]))
+    by_n = localization_by_n(metrics)
     if not splits:
         files = ", ".join(f"results_top{top[3:]}.txt" for top, _ in by_n) or "the results files"
         lines.append(f"no ground truth for {metrics['dataset']}: the poses are in {files} "
