@@ -31,12 +31,15 @@ from pathlib import Path
 import numpy as np
 
 PAGE_KIB = os.sysconf("SC_PAGE_SIZE") // 1024
+TICKS = os.sysconf("SC_CLK_TCK")
 
 
-def tree_rss_mib(root: int) -> float:
-    """Resident memory of ``root`` and every process below it, in MiB."""
+def tree_usage(root: int) -> tuple[float, float]:
+    """Resident MiB and CPU seconds (user + system, threads and reaped children included) of
+    ``root`` and every process below it."""
     parents: dict[int, int] = {}
     rss: dict[int, int] = {}
+    cpu: dict[int, int] = {}
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
@@ -47,11 +50,13 @@ def tree_rss_mib(root: int) -> float:
             continue
         parents[int(entry)] = int(fields[1])
         rss[int(entry)] = int(fields[21])
-    total, frontier = 0, {root}
+        cpu[int(entry)] = sum(int(field) for field in fields[11:15])  # utime stime cutime cstime
+    pages, ticks, frontier = 0, 0, {root}
     while frontier:
-        total += sum(rss.get(pid, 0) for pid in frontier)
+        pages += sum(rss.get(pid, 0) for pid in frontier)
+        ticks += sum(cpu.get(pid, 0) for pid in frontier)
         frontier = {pid for pid, parent in parents.items() if parent in frontier}
-    return total * PAGE_KIB / 1024
+    return pages * PAGE_KIB / 1024, ticks / TICKS
 
 
 def step_name(line: str) -> str | None:
@@ -65,7 +70,7 @@ def step_name(line: str) -> str | None:
 
 def timed(command: list[str], label: str | None) -> list[dict]:
     """Run ``command``; each step it logs (or the whole command, named ``label``) with its
-    seconds and peak MiB."""
+    seconds, CPU seconds and peak MiB."""
     process = subprocess.Popen(
         command,
         stderr=subprocess.PIPE,
@@ -78,27 +83,37 @@ def timed(command: list[str], label: str | None) -> list[dict]:
 
     def sample() -> None:
         while not done.is_set():
-            peak[0] = max(peak[0], tree_rss_mib(process.pid))
+            peak[0] = max(peak[0], tree_usage(process.pid)[0])
             done.wait(0.2)
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
-    steps, start, tail = [], time.perf_counter(), []
+    steps, start, cpu_start, tail = [], time.perf_counter(), 0.0, []
     assert process.stderr is not None
     for line in process.stderr:
         tail = (tail + [line])[-5:]
         name = step_name(line)
         if name is not None and label is None:
-            now = time.perf_counter()
-            steps.append({"step": name, "seconds": now - start, "peak_mib": peak[0]})
-            start, peak[0] = now, tree_rss_mib(process.pid)
-    code = process.wait()
+            now, (rss, cpu) = time.perf_counter(), tree_usage(process.pid)
+            steps.append(
+                {"step": name, "seconds": now - start, "cpu_seconds": cpu - cpu_start, "peak_mib": peak[0]}
+            )
+            start, cpu_start, peak[0] = now, cpu, rss
+    _, status, usage = os.wait4(process.pid, 0)
+    code = os.waitstatus_to_exitcode(status)
     done.set()
     sampler.join()
     if code != 0:
         sys.exit(f"{' '.join(command)} failed ({code}):\n{''.join(tail)}")
     if label is not None:
-        steps.append({"step": label, "seconds": time.perf_counter() - start, "peak_mib": peak[0]})
+        steps.append(
+            {
+                "step": label,
+                "seconds": time.perf_counter() - start,
+                "cpu_seconds": usage.ru_utime + usage.ru_stime,
+                "peak_mib": peak[0],
+            }
+        )
     return steps
 
 
@@ -194,23 +209,23 @@ def table(by_phase: dict[int, dict[str, list[dict]]]) -> str:
     }
     sizes = sorted(results)
     names = list(dict.fromkeys(step["step"] for size in sizes for step in results[size]))
-    head = "| step | " + " | ".join(f"N={n}: s / peak MiB" for n in sizes) + " | time exponent |"
+    head = (
+        "| step | " + " | ".join(f"N={n}: s / CPU s / peak MiB" for n in sizes) + " | exponent: time / CPU |"
+    )
     lines = [head, "|" + " --- |" * (len(sizes) + 2)]
     for name in names:
         cells, found = [], []
         for size in sizes:
             step = [s for s in results[size] if s["step"] == name]
             seconds = sum(s["seconds"] for s in step)
+            cpu = sum(s.get("cpu_seconds", float("nan")) for s in step)
             peak = max((s["peak_mib"] for s in step), default=0.0)
-            cells.append(f"{seconds:.1f} / {peak:.0f}" if step else "–")
+            cells.append(f"{seconds:.1f} / {cpu:.1f} / {peak:.0f}" if step else "–")
             if step:
-                found.append((size, seconds))
-        exponent = growth([n for n, _ in found], [s for _, s in found])
-        lines.append(
-            f"| {name} | " + " | ".join(cells) + f" | {exponent:.2f} |"
-            if exponent is not None
-            else f"| {name} | " + " | ".join(cells) + " | – |"
-        )
+                found.append((size, seconds, cpu))
+        exponents = [growth([f[0] for f in found], [f[column] for f in found]) for column in (1, 2)]
+        shown = " / ".join("–" if e is None or np.isnan(e) else f"{e:.2f}" for e in exponents)
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {shown} |")
     return "\n".join(lines)
 
 

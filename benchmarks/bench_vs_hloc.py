@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import shutil
 import statistics
 import subprocess
@@ -59,7 +60,6 @@ from hloc import extract_features, localize_sfm, match_features, triangulation
 
 out = Path(job["out"])
 features, db_matches, query_matches = out / "features.h5", out / "matches-db.h5", out / "matches-query.h5"
-mark("start-up")
 if job["features"] == "sift":
     extraction = copy.deepcopy(extract_features.confs["sift"])
     extraction["model"]["options"] = {"first_octave": 0, "peak_threshold": 0.01,
@@ -70,7 +70,7 @@ else:
     extraction["model"]["max_keypoints"] = job["max_keypoints"]
     matching = match_features.confs["disk+lightglue"]
 extract_features.main(extraction, Path(job["images"]), image_list=job["names"], feature_path=features)
-mark("extract")
+mark("start-up + extract")
 match_features.main(matching, Path(job["db_pairs"]), features, matches=db_matches)
 mark("match db pairs")
 triangulation.main(out / "sfm", Path(job["model"]), Path(job["images"]), Path(job["db_pairs"]),
@@ -84,15 +84,15 @@ mark("localize")
 """
 
 # nocvl's step log lines (their first words) → the step names used for both tools.
+# nocvl logs a line as each step ends; imports and the dataset's loading go with the first.
 NOCVL_STEPS = {
-    "retrieval pairs": "start-up",
-    "local features": "extract",
+    "local features": "start-up + extract",
     "database matches": "match db pairs",
     "reference model": "triangulate",
     "query matches": "match queries",
     "localization": "localize",
 }
-STEPS = ["start-up", "extract", "match db pairs", "triangulate", "match queries", "localize", "exit"]
+STEPS = ["start-up + extract", "match db pairs", "triangulate", "match queries", "localize", "exit"]
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
 
@@ -175,7 +175,10 @@ def run_child(command: list[str], log_path: Path, step_of, env: dict[str, str] |
 
 
 def nocvl_step(line: str) -> str | None:
-    return next((step for prefix, step in NOCVL_STEPS.items() if line.startswith(prefix)), None)
+    name, _, rest = line.partition(": ")
+    if not (rest.startswith("computed") or rest.startswith("cached")):
+        return None
+    return NOCVL_STEPS.get(name)
 
 
 def hloc_step(line: str) -> str | None:
@@ -224,15 +227,17 @@ def mean_keypoints(features: Path) -> float:
 
 def score(results: Path, owners: list[str], dataset) -> dict[str, list[float]]:
     """Success % at nocvl's thresholds per condition, from a results file whose lines belong,
-    in order, to the queries ``owners``. The file holds basenames only, and the synthetic
+    in order, to the queries ``owners``. hloc's file holds basenames only, and the synthetic
     city's day and night renditions of a pose share one, so a line is tied to its query by
-    order, and the basenames are checked."""
+    order, and the names (full, as nocvl writes them, or basenames) are checked."""
     from nocvl.evaluate import pose_errors, success_rates
     from nocvl.io.text import Pose
 
     text = results.read_text() if results.exists() else ""
     lines = [line.split() for line in text.splitlines() if line.strip()]
-    if len(lines) != len(owners) or any(f[0] != dataset.submission_name(o) for f, o in zip(lines, owners)):
+    if len(lines) != len(owners) or any(
+        f[0] not in (dataset.submission_name(o), Path(o).name) for f, o in zip(lines, owners)
+    ):
         sys.exit(f"{results}: its lines are not the expected queries in order")
     poses = {
         owner: Pose.from_qt([float(v) for v in f[1:5]], [float(v) for v in f[5:8]])
@@ -326,7 +331,7 @@ def median_runs(runs: list[ChildRun]) -> ChildRun:
 def print_table(hloc: ChildRun, nocvl: ChildRun, rounds: int) -> None:
     print(f"\nmedian of {rounds} round(s); RSS: high-water mark at the step's end (total: max over rounds)")
     print(
-        f"{'step':<15} {'hloc wall':>9} {'CPU':>7} {'RSS MiB':>8} | {'nocvl wall':>10} {'CPU':>7} "
+        f"{'step':<18} {'hloc wall':>9} {'CPU':>7} {'RSS MiB':>8} | {'nocvl wall':>10} {'CPU':>7} "
         f"{'RSS MiB':>8} | {'speed-up':>8}"
     )
     rows = [(name, hloc.steps.get(name), nocvl.steps.get(name)) for name in STEPS]
@@ -344,7 +349,7 @@ def print_table(hloc: ChildRun, nocvl: ChildRun, rounds: int) -> None:
             f"{b.wall:9.1f}s {b.cpu:6.1f}s {b.rss_hwm_mib:8.0f}" if b else " " + blank,
         ]
         ratio = f"{a.wall / b.wall:7.2f}x" if a and b and b.wall > 0 else f"{'-':>8}"
-        print(f"{name:<15} {cells[0]} | {cells[1]} | {ratio}")
+        print(f"{name:<18} {cells[0]} | {cells[1]} | {ratio}")
     print(
         f"throughput nocvl / hloc (wall): {hloc.wall / nocvl.wall:.2f}x; CPU {hloc.cpu / nocvl.cpu:.2f}x; "
         f"peak RSS nocvl / hloc: {nocvl.peak_rss_mib / hloc.peak_rss_mib:.2f}"
@@ -375,6 +380,13 @@ def main() -> None:
     parser.add_argument("--reference-pairs", type=int, default=10, help="covisible pairs per database image")
     parser.add_argument("--max-keypoints", type=int, default=2048)
     parser.add_argument("--pairs", type=Path, help="a ready retrieval pairs file (default: nocvl VLAD)")
+    parser.add_argument(
+        "--nocvl-features",
+        help="nocvl's extractor (default: sift-colmap, hloc's own SIFT, for --features sift; disk for disk)",
+    )
+    parser.add_argument(
+        "--nocvl-args", default="", help="more `nocvl run` arguments, e.g. '--executor processes --workers 2'"
+    )
     parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "nocvl-vs-hloc")
     args = parser.parse_args()
     if (why := hloc_missing(args.hloc_python)) is not None:
@@ -393,14 +405,17 @@ def main() -> None:
         f"load average at start {' '.join(f'{v:.2f}' for v in os.getloadavg())} on {os.cpu_count()} cores"
     )
     if args.features == "sift":
+        extractor = args.nocvl_features or "sift-colmap"
         print(
-            "hloc: pycolmap SIFT (RootSIFT, peak_threshold 0.01) + NN-ratio (mutual, ratio 0.8); "
-            "nocvl: OpenCV SIFT (RootSIFT, contrast 0.02) + mnn (mutual, ratio 0.9)"
+            "hloc: pycolmap SIFT (RootSIFT, first_octave 0, peak_threshold 0.01) + NN-ratio (mutual, ratio 0.8); "
+            f"nocvl: {extractor} (RootSIFT) + mnn (mutual, ratio 0.9) {args.nocvl_args}"
         )
-        nocvl_components = ["--features", "sift", "--matcher", "mnn"]
+        nocvl_components = ["--features", extractor, "--matcher", "mnn"]
     else:
-        print("both: DISK (depth weights) + LightGlue (hloc: cvg's LightGlue; nocvl: kornia's)")
-        nocvl_components = ["--features", "disk", "--matcher", "lightglue"]
+        extractor = args.nocvl_features or "disk"
+        print(f"DISK (depth weights) + LightGlue (hloc: cvg's LightGlue; nocvl: {extractor} + kornia's)")
+        nocvl_components = ["--features", extractor, "--matcher", "lightglue"]
+    nocvl_components += shlex.split(args.nocvl_args)
     hloc_env = {**os.environ, "TORCH_HOME": str(hloc_torch_home(work))}
     runs: dict[str, list[ChildRun]] = {"hloc": [], "nocvl": []}
     scores: dict[str, list[dict[str, list[float]]]] = {"hloc": [], "nocvl": []}

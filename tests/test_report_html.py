@@ -60,11 +60,7 @@ def image_set(tmp_path: Path) -> tuple[Path, list[str], list[str]]:
 
 def inlier_matches(f0: LocalFeatures, f1: LocalFeatures) -> np.ndarray:
     """Mutual-NN SIFT matches kept by a fundamental-matrix RANSAC (seeded): real inliers."""
-    import torch
-
-    matches0, _ = mutual_nn_match(
-        torch.from_numpy(f0.descriptors), torch.from_numpy(f1.descriptors), 0.9, None
-    )
+    matches0, _ = mutual_nn_match(f0.descriptors, f1.descriptors, 0.9, None)
     pairs = np.stack([np.flatnonzero(matches0 > -1), matches0[matches0 > -1]], axis=1)
     if len(pairs) < 8:
         return pairs[:0]

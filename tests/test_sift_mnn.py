@@ -6,12 +6,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-import torch
 
 from nocvl.errors import ConfigError
 from nocvl.features.base import to_original_pixels
-from nocvl.features.sift import SiftExtractor, root_sift
-from nocvl.matching.mnn import MutualNNMatcher, column_argmax, mutual_nn_match
+from nocvl.features.sift import ColmapSiftExtractor, SiftExtractor, root_sift
+from nocvl.matching.mnn import MutualNNMatcher, mutual_nn_match
 
 
 def textured_image(height: int = 240, width: int = 320, seed: int = 0) -> np.ndarray:
@@ -109,6 +108,67 @@ def test_sift_accepts_valid_options():
     assert extractor.identity()["max_keypoints"] == 1
 
 
+def blob_image(center: tuple[float, float], size: tuple[int, int] = (96, 128)) -> np.ndarray:
+    """One bright Gaussian blob at ``center`` (x, y; nocvl's convention, pixel centres at
+    integers) on a dark background: the strongest DoG extremum sits at its centre."""
+    ys, xs = np.mgrid[: size[0], : size[1]].astype(np.float32)
+    blob = np.exp(-((xs - center[0]) ** 2 + (ys - center[1]) ** 2) / (2 * 4.0**2))
+    return np.clip(30 + 200 * blob, 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("extractor, tolerance", [(SiftExtractor, 0.4), (ColmapSiftExtractor, 0.02)])
+def test_both_sifts_put_a_blob_at_its_centre_in_nocvl_pixels(extractor, tolerance):
+    """COLMAP's pixel convention (top-left corner at 0) is moved to nocvl's. OpenCV's SIFT
+    lands ~0.23 px right of and below the centre (its upsampled first octave maps x to 2x,
+    not 2x + 0.5); kept as it is, since changing it would change every cached result."""
+    center = (60.0, 41.0)
+    (features,) = extractor(resize_max=None).extract([blob_image(center)])
+    nearest = np.linalg.norm(features.keypoints - np.float32(center), axis=1).min()
+    assert nearest < tolerance
+
+
+def test_sift_colmap_gives_unit_rootsift_rows_in_original_pixels():
+    image = textured_image(480, 640)
+    (full,) = ColmapSiftExtractor(resize_max=None, max_keypoints=400).extract([image])
+    assert 50 < len(full) <= 400 and full.descriptors.shape == (len(full), 128)
+    assert (np.diff(full.scores) <= 0).all()  # the coarsest kept, first
+    (full,) = ColmapSiftExtractor(resize_max=None, max_keypoints=8192).extract([image])
+    (small,) = ColmapSiftExtractor(resize_max=320, max_keypoints=8192).extract([image])
+    assert full.descriptors.dtype == np.float32 and (full.descriptors >= 0).all()
+    np.testing.assert_allclose(np.linalg.norm(full.descriptors, axis=1), 1, atol=1e-5)
+    assert small.image_size == full.image_size == (640, 480)
+    assert small.keypoints.max(axis=0)[0] > 400  # in the 640-px frame, not the 320-px one
+    assert np.median(small.extras["scales"]) > np.median(full.extras["scales"])
+    (again,) = ColmapSiftExtractor(resize_max=None, max_keypoints=8192).extract([image])
+    np.testing.assert_array_equal(again.keypoints, full.keypoints)  # deterministic
+    np.testing.assert_array_equal(again.descriptors, full.descriptors)
+
+
+def test_sift_colmap_first_octave_0_keeps_fewer_keypoints_than_the_upsampled_one():
+    image = textured_image(480, 640)
+    (base,) = ColmapSiftExtractor(max_keypoints=8192).extract([image])
+    (upsampled,) = ColmapSiftExtractor(max_keypoints=8192, first_octave=-1).extract([image])
+    assert len(upsampled) > len(base) > 0
+    (empty,) = ColmapSiftExtractor().extract([np.full((64, 64), 128, np.uint8)])
+    assert len(empty) == 0 and empty.descriptors.shape == (0, 128)
+
+
+@pytest.mark.parametrize(
+    "option, value",
+    [
+        ("max_keypoints", 0),
+        ("peak_threshold", -1),
+        ("first_octave", -2),
+        ("edge_threshold", 0.5),
+        ("root", 1),
+    ],
+)
+def test_sift_colmap_rejects_bad_options_in_one_line(option, value):
+    with pytest.raises(ConfigError, match=f"sift-colmap: {option} must be") as error:
+        ColmapSiftExtractor(**{option: value})
+    assert "\n" not in str(error.value)
+
+
 def reference_mutual_nn(
     desc0: np.ndarray, desc1: np.ndarray, ratio: float | None, max_distance: float | None
 ) -> np.ndarray:
@@ -139,7 +199,7 @@ def test_mutual_nn_equals_the_row_by_row_definition(ratio, max_distance):
         ]
     )
     desc0, desc1 = (d / np.linalg.norm(d, axis=1, keepdims=True) for d in (desc0, desc1))
-    matches, scores = mutual_nn_match(torch.from_numpy(desc0), torch.from_numpy(desc1), ratio, max_distance)
+    matches, scores = mutual_nn_match(desc0, desc1, ratio, max_distance)
     expected = reference_mutual_nn(desc0, desc1, ratio, max_distance)
     np.testing.assert_array_equal(matches, expected)
     assert 20 < (matches > -1).sum() < 250
@@ -148,17 +208,20 @@ def test_mutual_nn_equals_the_row_by_row_definition(ratio, max_distance):
     assert (scores[~valid] == 0).all() and matches.dtype == np.int32
 
 
-@pytest.mark.parametrize("rows, columns", [(2048, 300), (100, 7), (33, 40), (15, 9), (1, 4), (64, 1)])
-def test_column_argmax_is_argmax_over_rows_with_its_tie_rule(rows, columns):
-    generator = torch.Generator().manual_seed(rows)
-    similarity = torch.rand(rows, columns, generator=generator)
-    np.testing.assert_array_equal(column_argmax(similarity), similarity.argmax(dim=0))
-    coarse = torch.round(similarity * 4) / 4  # many equal maxima: the first row must win
-    np.testing.assert_array_equal(column_argmax(coarse), coarse.argmax(dim=0))
+@pytest.mark.parametrize("max_distance", [None, 0.5])
+def test_mutual_nn_with_many_tied_maxima_keeps_argmax_first_row_rule(max_distance):
+    """Coarsely quantised descriptors: many rows reach a column's maximum; the first wins."""
+    rng = np.random.default_rng(3)
+    desc1 = np.round(rng.random((60, 4), dtype=np.float32) * 2) + 0.5
+    desc0 = np.concatenate([desc1[:40], desc1[10:30]])  # duplicated rows: exact ties
+    desc0, desc1 = (d / np.linalg.norm(d, axis=1, keepdims=True) for d in (desc0, desc1))
+    matches, _ = mutual_nn_match(desc0, desc1, None, max_distance)
+    np.testing.assert_array_equal(matches, reference_mutual_nn(desc0, desc1, None, max_distance))
+    assert (matches[40:] == -1).all()  # each duplicate comes after its first copy
 
 
 def test_mutual_nn_with_empty_or_single_descriptor_sets():
-    one, none = torch.ones(1, 8) / np.sqrt(8), torch.zeros(0, 8)
+    one, none = np.ones((1, 8), np.float32) / np.sqrt(8), np.zeros((0, 8), np.float32)
     assert mutual_nn_match(none, one, 0.9, None)[0].shape == (0,)
     assert (mutual_nn_match(one, none, 0.9, None)[0] == -1).all()
     assert mutual_nn_match(one, one, 0.9, None)[0].tolist() == [0]  # no second neighbour: no ratio test

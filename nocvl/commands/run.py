@@ -145,10 +145,13 @@ def takes_device(name: str) -> bool:
 
 
 def device_of(args: argparse.Namespace) -> str:
-    """``--device``, checked now: one line and exit 2 when it cannot be used."""
+    """``--device``, checked now: one line and exit 2 when it cannot be used. A run without
+    torch components on the default device never imports torch (190 MiB of RSS)."""
     from ..devices import resolve_device
 
-    resolve_device(args.device)
+    names = (args.retrieval, args.db_retrieval, args.features, args.matcher)
+    if args.device not in ("auto", "cpu") or any(takes_device(name) for name in names if name):
+        resolve_device(args.device)
     return args.device
 
 

@@ -9,6 +9,7 @@ EXTRACTORS: Registry[Callable[..., Any]] = Registry(
     kind="features",
     builtin={
         "sift": "nocvl.features.sift:SiftExtractor",
+        "sift-colmap": "nocvl.features.sift:ColmapSiftExtractor",
         "disk": "nocvl.features.learned:DiskExtractor",
         "aliked-n16": "nocvl.features.learned:aliked_n16",
         "aliked-n16rot": "nocvl.features.learned:aliked_n16rot",

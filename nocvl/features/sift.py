@@ -1,9 +1,11 @@
-"""OpenCV SIFT, optionally RootSIFT (Arandjelović & Zisserman 2012).
+"""SIFT, optionally RootSIFT (Arandjelović & Zisserman 2012): OpenCV's (``sift``) and
+COLMAP's through pycolmap (``sift-colmap``, hloc's SIFT).
 
-Where the time goes (docs/performance.md): ``detectAndCompute`` is about 98 % of an
-image's extraction, and OpenCV already spreads it over every core; the rest is turning
-OpenCV's keypoint objects into arrays, done here with one C call for the coordinates
-and in-place float32 arithmetic for the descriptors.
+Where the time goes (docs/performance.md): the detector is about 98 % of an image's
+extraction; the rest is turning keypoint objects into arrays. OpenCV always upsamples the
+image by 2 before its first octave; COLMAP's ``first_octave 0`` starts at the image's own
+resolution, a pyramid 4× smaller, and its peak threshold keeps about half the keypoints,
+so ``sift-colmap`` extracts about 1.5× faster and its pairs cost about 4× less to match.
 """
 
 from __future__ import annotations
@@ -16,7 +18,10 @@ import cv2
 import numpy as np
 
 from ..errors import ConfigError
+from ..io.colmap import quiet_colmap
 from .base import LocalFeatures, resize_max, to_original_pixels
+
+NO_FEATURES = {"scales": np.zeros(0, np.float32), "oris": np.zeros(0, np.float32)}
 
 
 def root_sift(descriptors: np.ndarray, eps: float = 1e-8) -> np.ndarray:
@@ -28,8 +33,10 @@ def root_sift(descriptors: np.ndarray, eps: float = 1e-8) -> np.ndarray:
     return np.sqrt(np.maximum(out, 0, out=out), out=out)
 
 
-def _check(option: str, value: Any, kind: type, minimum: float, valid: str, optional: bool = False) -> None:
-    """One ConfigError naming the option and its valid range (bools are not numbers here)."""
+def _check(config: Any, option: str, kind: type, minimum: float, valid: str, optional: bool = False) -> None:
+    """One ConfigError naming the option of ``config`` and its valid range (bools are not
+    numbers here)."""
+    value = getattr(config, option)
     if optional and value is None:
         return
     if (
@@ -38,10 +45,20 @@ def _check(option: str, value: Any, kind: type, minimum: float, valid: str, opti
         or not isinstance(value, kind)
         or value < minimum
     ):
-        example = SiftConfig.__dataclass_fields__[option].default
+        example = type(config).__dataclass_fields__[option].default
         raise ConfigError(
-            f"sift: {option} must be {valid}, not {value!r}; pass e.g. --feature-opt {option}={example}"
+            f"{config.name}: {option} must be {valid}, not {value!r}; "
+            f"pass e.g. --feature-opt {option}={example}"
         )
+
+
+def _check_common(config: Any) -> None:
+    _check(config, "max_keypoints", Integral, 1, "a whole number ≥ 1")
+    _check(config, "resize_max", Integral, 1, "a whole number of pixels ≥ 1, or null", optional=True)
+    # Lowe's edge ratio r and 1/r reject the same keypoints, so r < 1 adds nothing.
+    _check(config, "edge_threshold", Real, 1, "a number ≥ 1")
+    if not isinstance(config.root, bool):
+        raise ConfigError(f"{config.name}: root must be true or false, not {config.root!r}")
 
 
 @dataclass(frozen=True)
@@ -52,18 +69,12 @@ class SiftConfig:
     contrast_threshold: float = 0.02
     edge_threshold: float = 10.0
     n_octave_layers: int = 3
+    name = "sift"
 
     def __post_init__(self) -> None:
-        _check("max_keypoints", self.max_keypoints, Integral, 1, "a whole number ≥ 1")
-        _check(
-            "resize_max", self.resize_max, Integral, 1, "a whole number of pixels ≥ 1, or null", optional=True
-        )
-        _check("contrast_threshold", self.contrast_threshold, Real, 0, "a number ≥ 0")
-        # Lowe's edge ratio r and 1/r reject the same keypoints, so r < 1 adds nothing.
-        _check("edge_threshold", self.edge_threshold, Real, 1, "a number ≥ 1")
-        _check("n_octave_layers", self.n_octave_layers, Integral, 1, "a whole number ≥ 1")
-        if not isinstance(self.root, bool):
-            raise ConfigError(f"sift: root must be true or false, not {self.root!r}")
+        _check_common(self)
+        _check(self, "contrast_threshold", Real, 0, "a number ≥ 0")
+        _check(self, "n_octave_layers", Integral, 1, "a whole number ≥ 1")
 
 
 class SiftExtractor:
@@ -95,7 +106,7 @@ class SiftExtractor:
                 np.zeros((0, 128), np.float32),
                 np.zeros(0, np.float32),
                 image_size,
-                {"scales": np.zeros(0, np.float32), "oris": np.zeros(0, np.float32)},
+                dict(NO_FEATURES),
             )
         count = len(keypoints)
         responses = np.fromiter((k.response for k in keypoints), np.float32, count)
@@ -115,4 +126,88 @@ class SiftExtractor:
             scores=responses[order],
             image_size=image_size,
             extras={"scales": sizes.astype(np.float32), "oris": np.deg2rad(angles)},
+        )
+
+
+@dataclass(frozen=True)
+class ColmapSiftConfig:
+    """hloc's SIFT settings (``first_octave 0``, ``peak_threshold 0.01``), which it runs
+    through pycolmap too."""
+
+    max_keypoints: int = 2048  # the finest scales beyond it are dropped
+    resize_max: int | None = 1600
+    root: bool = True  # RootSIFT (COLMAP's L1_ROOT normalisation), else L2-normalised SIFT
+    peak_threshold: float = 0.01  # COLMAP's DoG threshold; its own default is 0.02 / 3
+    edge_threshold: float = 10.0
+    first_octave: int = 0  # -1 upsamples by 2 first, as OpenCV does: 4× the pyramid
+    name = "sift-colmap"
+
+    def __post_init__(self) -> None:
+        _check_common(self)
+        _check(self, "peak_threshold", Real, 0, "a number ≥ 0")
+        _check(self, "first_octave", Integral, -1, "a whole number ≥ -1")
+
+
+class ColmapSiftExtractor:
+    """COLMAP's SIFT on the CPU, one thread per extractor (it holds the GIL while it runs).
+
+    Its descriptors come quantised to bytes (value / 512 of a unit vector), kept as float32
+    rows; its keypoints sit at COLMAP's pixel convention (top-left corner at 0) and are
+    moved to nocvl's (centre of the top-left pixel at 0). COLMAP gives no detector score,
+    so ``scores`` holds each keypoint's scale, coarsest first, as COLMAP's own cap ranks them."""
+
+    grayscale = True
+
+    def __init__(self, **options: Any):
+        import pycolmap
+
+        self.config = ColmapSiftConfig(**options)
+        extraction = pycolmap.FeatureExtractionOptions()
+        extraction.num_threads = 1
+        extraction.max_image_size = -1  # resize_max below, with OpenCV's area filter like sift
+        sift = extraction.sift
+        sift.max_num_features = self.config.max_keypoints
+        sift.peak_threshold = self.config.peak_threshold
+        sift.edge_threshold = self.config.edge_threshold
+        sift.first_octave = self.config.first_octave
+        sift.normalization = pycolmap.Normalization.L1_ROOT if self.config.root else pycolmap.Normalization.L2
+        self._version = pycolmap.__version__
+        with quiet_colmap():  # its "Creating SIFT CPU feature extractor" line
+            self._sift = pycolmap.FeatureExtractor.create(extraction, pycolmap.Device.cpu)
+
+    def identity(self) -> dict[str, Any]:
+        return {"name": "sift-colmap", "pycolmap": self._version, **asdict(self.config)}
+
+    def extract(self, images: list[np.ndarray]) -> list[LocalFeatures]:
+        return [self._extract_one(image) for image in images]
+
+    def _extract_one(self, image: np.ndarray) -> LocalFeatures:
+        """image (H, W) uint8 → at most ``max_keypoints`` features."""
+        small, scale = resize_max(image, self.config.resize_max)
+        keypoints, descriptors = self._sift.extract_from_float32_array(
+            np.multiply(small, np.float32(1 / 255), dtype=np.float32)
+        )
+        image_size = (image.shape[1], image.shape[0])
+        if not len(keypoints):
+            empty = np.zeros((0, 2), np.float32)
+            return LocalFeatures(
+                empty, np.zeros((0, 128), np.float32), empty[:, 0], image_size, dict(NO_FEATURES)
+            )
+        shape = np.array(
+            [(k.x, k.y, k.compute_scale(), k.compute_orientation()) for k in keypoints], np.float32
+        )  # (N, 4)
+        # COLMAP caps the detections, then gives some a second orientation: keep the
+        # coarsest max_keypoints, as its own cap does.
+        order = np.argsort(-shape[:, 2], kind="stable")[: self.config.max_keypoints]
+        shape = shape[order]
+        rows = np.asarray(descriptors.data, np.float32)[order]
+        rows *= np.float32(1 / 512)  # COLMAP stores round(512 · v) of the unit descriptor v
+        rows /= np.linalg.norm(rows, axis=1, keepdims=True) + np.float32(1e-8)
+        scales = shape[:, 2] / np.float32(scale)
+        return LocalFeatures(
+            keypoints=to_original_pixels(shape[:, :2] - np.float32(0.5), scale),
+            descriptors=rows,
+            scores=scales,
+            image_size=image_size,
+            extras={"scales": scales, "oris": shape[:, 3]},
         )

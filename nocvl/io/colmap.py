@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -53,3 +55,16 @@ def write_model(reconstruction: Any, destination: Path) -> None:
     with atomic_dir(destination) as temporary:
         reconstruction.write_binary(str(temporary))
         write_json(temporary / CHECKSUMS, checksums(temporary))
+
+
+@contextmanager
+def quiet_colmap(level: int = 2) -> Iterator[None]:
+    """Silence COLMAP's INFO logging for the duration (2 = errors only)."""
+    import pycolmap
+
+    previous = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = level
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = previous

@@ -1,8 +1,8 @@
 """Mutual nearest neighbours with Lowe's ratio test, on unit-norm descriptors.
 
-A pair costs one (N0, D) × (D, N1) float32 product, the top-2 per row and the argmax
-per column of the similarity (docs/performance.md measures each). Stacking several pairs
-into one product was measured no faster, so pairs are matched one product each.
+A pair costs one (N0, D) × (D, N1) float32 product and a few reductions of the
+similarity (docs/performance.md measures each). Stacking several pairs into one product
+was measured no faster, so pairs are matched one product each.
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ from numbers import Real
 from typing import Any
 
 import numpy as np
-import torch
 
 from ..errors import ConfigError
 from ..features.base import LocalFeatures
@@ -36,50 +35,38 @@ class MutualNNConfig:
                 )
 
 
-def column_argmax(similarity: torch.Tensor, rows: int = 16) -> torch.Tensor:
-    """similarity (N0, N1) C-contiguous → (N1,) int64, the first row of each column's maximum:
-    exactly ``similarity.argmax(dim=0)``, about 3x faster than argmax over the transpose.
-
-    torch reduces over dim 0 element by element down each column (3x slower than copying
-    the transpose, which itself costs as much as the reduction); a maximum over blocks of
-    ``rows`` rows runs along the contiguous rows instead. The first block reaching a
-    column's maximum, then the first row within it, keep argmax's first-index tie rule."""
-    n0, n1 = similarity.shape
-    full = n0 - n0 % rows
-    if full == 0:
-        return similarity.argmax(dim=0)
-    blocks = similarity[:full].view(full // rows, rows, n1)
-    block_best = blocks.amax(dim=1)  # (B, N1)
-    block = block_best.argmax(dim=0)  # (N1,): B is small, so this strided argmax is cheap
-    columns = torch.arange(n1)
-    index = block * rows + blocks[block, :, columns].argmax(dim=1)  # (N1, rows) gathered
-    if full < n0:  # the last rows: they win only when strictly better
-        tail_best, tail_index = similarity[full:].max(dim=0)
-        index = torch.where(tail_best > block_best[block, columns], tail_index + full, index)
-    return index
-
-
 def mutual_nn_match(
-    desc0: torch.Tensor, desc1: torch.Tensor, ratio: float | None, max_distance: float | None
+    desc0: np.ndarray, desc1: np.ndarray, ratio: float | None, max_distance: float | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """matches0 (N0,) with -1 where unmatched, and scores0 = similarity (N0,)."""
-    n0 = desc0.shape[0]
-    if n0 == 0 or desc1.shape[0] == 0:
+    """desc0 (N0, D), desc1 (N1, D) float32 unit rows → matches0 (N0,) int32 with -1 where
+    unmatched, and scores0 (N0,) float32, the similarity of each match (0 where unmatched).
+
+    Row i matches column j when j is the row's best and i the column's best (the first
+    row reaching the column's maximum, argmax's tie rule). In numpy: its BLAS product and
+    reductions along contiguous rows were 1.4-1.6x faster than torch's here and leave torch
+    unimported by a SIFT run (docs/performance.md)."""
+    n0 = len(desc0)
+    if n0 == 0 or len(desc1) == 0:
         return np.full(n0, -1, np.int32), np.zeros(n0, np.float32)
-    similarity = desc0 @ desc1.T
-    k = 2 if desc1.shape[0] > 1 else 1
-    top_sim, top_idx = similarity.topk(k, dim=1)
-    nn01 = top_idx[:, 0]
-    nn10 = column_argmax(similarity)
-    keep = nn10[nn01] == torch.arange(n0)
-    distance = torch.sqrt(torch.clamp(2 - 2 * top_sim, min=0))
-    if ratio is not None and k == 2:
-        keep &= distance[:, 0] <= ratio * distance[:, 1]
+    similarity = desc0 @ desc1.T  # (N0, N1)
+    rows = np.arange(n0)
+    nn01 = similarity.argmax(axis=1)
+    best = similarity[rows, nn01]
+    column_best = similarity.max(axis=0)  # a reduction down the rows: no transposed copy
+    keep = best == column_best[nn01]
+    tied = np.flatnonzero((similarity == column_best).sum(axis=0) > 1)
+    if len(tied):  # rare: the column's best is reached by several rows; the first one wins
+        claimed = np.flatnonzero(keep & np.isin(nn01, tied))
+        first = [np.flatnonzero(similarity[:, nn01[i]] == best[i])[0] for i in claimed]
+        keep[claimed] = claimed == np.asarray(first, dtype=np.int64)
+    distance = np.sqrt(np.maximum(2 - 2 * best, 0))
+    if ratio is not None and similarity.shape[1] > 1:
+        similarity[rows, nn01] = -np.inf  # the product is ours: the row's second best in place
+        second = np.sqrt(np.maximum(2 - 2 * similarity.max(axis=1), 0))
+        keep &= distance <= ratio * second
     if max_distance is not None:
-        keep &= distance[:, 0] <= max_distance
-    matches0 = torch.where(keep, nn01, torch.full_like(nn01, -1))
-    scores0 = torch.where(keep, top_sim[:, 0], torch.zeros_like(top_sim[:, 0]))
-    return matches0.numpy().astype(np.int32), scores0.numpy().astype(np.float32)
+        keep &= distance <= max_distance
+    return np.where(keep, nn01, -1).astype(np.int32), np.where(keep, best, 0).astype(np.float32)
 
 
 class MutualNNMatcher:
@@ -93,13 +80,7 @@ class MutualNNMatcher:
         """Any descriptor works: mutual NN needs no training."""
 
     def match(self, pairs: list[tuple[LocalFeatures, LocalFeatures]]) -> list[tuple[np.ndarray, np.ndarray]]:
-        with torch.inference_mode():
-            return [
-                mutual_nn_match(
-                    torch.from_numpy(f0.descriptors),
-                    torch.from_numpy(f1.descriptors),
-                    self.config.ratio,
-                    self.config.max_distance,
-                )
-                for f0, f1 in pairs
-            ]
+        return [
+            mutual_nn_match(f0.descriptors, f1.descriptors, self.config.ratio, self.config.max_distance)
+            for f0, f1 in pairs
+        ]

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -21,17 +19,6 @@ from ..io.atomic import set_aside
 from ..io.colmap import CHECKSUMS, checksums
 
 logger = logging.getLogger(__name__)
-
-
-@contextmanager
-def quiet_colmap(level: int = 2) -> Iterator[None]:
-    """Silence COLMAP's INFO logging for the duration (2 = errors only)."""
-    previous = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = level
-    try:
-        yield
-    finally:
-        pycolmap.logging.minloglevel = previous
 
 
 def poses_only_copy(reference: pycolmap.Reconstruction) -> pycolmap.Reconstruction:

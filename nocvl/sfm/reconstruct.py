@@ -18,8 +18,8 @@ from pathlib import Path
 
 from ..config import ReconstructionConfig
 from ..errors import ConfigError, NocvlError
+from ..io.colmap import quiet_colmap
 from ..io.h5 import open_for_reading, read_matches
-from .model import quiet_colmap
 
 
 def exhaustive_pairs(names: Sequence[str]) -> list[tuple[str, str]]:

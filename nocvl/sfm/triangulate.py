@@ -21,10 +21,10 @@ from tqdm import tqdm
 
 from ..errors import NocvlError
 from ..io.atomic import scratch_dir
-from ..io.colmap import write_model
+from ..io.colmap import quiet_colmap, write_model
 from ..io.h5 import open_for_reading, read_matches
 from ..matching.base import unique_pairs
-from .model import images_by_name, poses_only_copy, quiet_colmap
+from .model import images_by_name, poses_only_copy
 
 
 @dataclass(frozen=True)
