@@ -1,12 +1,13 @@
 """Cost against database size: per-step wall time and peak memory of `nocvl run` on sized synthetic cities.
 
-For each size N (database images) the city is generated, its SIFT reference model built,
-and `nocvl run` (SIFT + mutual NN, VLAD retrieval, exact search unless --search-opt) run
-cold, each as its own subprocess. A sampler reads the resident memory of the process and
-all its children every 0.2 s; a step's peak is the highest total while it ran (a step ends
-at the line `nocvl run` logs for it). The query count is the same for every size, so the
-query-side steps show what the database alone adds. The growth exponent of a step is the
-slope of log(seconds) against log(N), least squares over the sizes run.
+For each size N (database images) the city is generated, then `nocvl run` (SIFT + mutual
+NN, VLAD retrieval, exact search unless --search-opt) runs cold, each as its own
+subprocess; the run builds the city's SIFT reference model in its database-matches step.
+A sampler reads the resident memory of the process and all its children every 0.2 s; a
+step's peak is the highest total while it ran, its CPU seconds those of the process tree
+(a step ends at the line `nocvl run` logs for it). The query count is the same for every
+size, so the query-side steps show what the database alone adds. The growth exponent of a
+step is the slope of log(seconds) against log(N), least squares over the sizes run.
 ``--search-only`` times exact search alone (nocvl.retrieval.index, chunked flat inner
 product) of Aachen's 2 × 1,015 query descriptors against N seeded random unit database
 descriptors of VLAD's 8,192 dimensions, which needs no city.
@@ -117,13 +118,13 @@ def timed(command: list[str], label: str | None) -> list[dict]:
     return steps
 
 
-PHASES = ("city generation", "SIFT reference model", "nocvl run")
+PHASES = ("city generation", "nocvl run")
 
 
 def phase_command(phase: str, size: int, queries: int, args: argparse.Namespace, out: str) -> list[str]:
     python = sys.executable
     load = (
-        f"from nocvl.datasets.synthetic import SYNTHETIC, dataset_folder;"
+        f"from nocvl.datasets.synthetic import dataset_folder;"
         f"from nocvl.datasets.synthetic.generate import generate;"
         f"from pathlib import Path; root = Path({str(args.data_root)!r});"
     )
@@ -134,8 +135,6 @@ def phase_command(phase: str, size: int, queries: int, args: argparse.Namespace,
             load + f"generate(dataset_folder(root, 1.0, 0, {size}, {queries}), "
             f"size={size}, queries={queries})",
         ]
-    if phase == "SIFT reference model":
-        return [python, "-c", load + f"SYNTHETIC.load(root, size={size}, queries={queries})"]
     command = [
         python,
         "-m",
