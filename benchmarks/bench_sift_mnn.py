@@ -3,10 +3,12 @@
 CPU seconds (``time.process_time``, so a loaded machine inflates them less than wall
 time), median of ``--repeats``, on the synthetic city's database images:
 
-- SIFT: OpenCV's ``detectAndCompute`` alone against ``SiftExtractor.extract`` (which adds
-  the conversion to arrays and RootSIFT), with OpenCV on 1 thread and on every core, and
-  that conversion alone (one image's OpenCV output replayed);
-- mutual NN: the float32 similarity product alone against ``mutual_nn_match``, and K pairs
+- SIFT: OpenCV's (``sift``: its detector alone and the whole ``extract``, with OpenCV on
+  1 thread and on every core) against COLMAP's through pycolmap (``sift-colmap``, hloc's
+  settings), with the keypoints each keeps per image;
+- mutual NN, at each extractor's keypoints: numpy's ``mutual_nn_match`` against the same
+  rule in torch (product, top-2 per row, argmax per column over the transposed copy: the
+  implementation it replaced), and whether both give the same matches; then K pairs
   sharing their first image matched as one stacked product against K products.
 
     python benchmarks/bench_sift_mnn.py [--scale 0.3] [--images 12] [--repeats 5]
@@ -19,14 +21,13 @@ import os
 import statistics
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import cv2
-import torch
+import numpy as np
 
-from nocvl.features.sift import SiftExtractor
+from nocvl.features.sift import ColmapSiftExtractor, SiftExtractor
 from nocvl.images import read_image
-from nocvl.matching.mnn import column_argmax, mutual_nn_match
+from nocvl.matching.mnn import mutual_nn_match
 from nocvl.pipeline import load_dataset
 
 
@@ -42,6 +43,19 @@ def cpu_ms(function, repeats: int, per: int = 1) -> tuple[float, float]:
     return statistics.median(cpu), statistics.median(wall)
 
 
+def torch_mutual_nn(desc0, desc1, ratio: float) -> np.ndarray:
+    """The torch implementation mutual_nn_match replaced, for the comparison only."""
+    import torch
+
+    similarity = desc0 @ desc1.T
+    top_sim, top_idx = similarity.topk(2, dim=1)
+    nn01 = top_idx[:, 0]
+    keep = similarity.T.contiguous().argmax(dim=1)[nn01] == torch.arange(len(desc0))
+    distance = torch.sqrt(torch.clamp(2 - 2 * top_sim, min=0))
+    keep &= distance[:, 0] <= ratio * distance[:, 1]
+    return torch.where(keep, nn01, torch.full_like(nn01, -1)).numpy().astype(np.int32)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scale", type=float, default=0.3)
@@ -50,56 +64,56 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=8, help="pairs stacked into one product")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
+    import torch
+
     dataset = load_dataset("synthetic", args.data_root, {"scale": args.scale})
     names = dataset.database[: args.images]
     images = [read_image(dataset.image_root / name, grayscale=True) for name in names]
     print(
         f"{len(images)} images {images[0].shape[1]}x{images[0].shape[0]}, load average "
-        f"{' '.join(f'{v:.2f}' for v in os.getloadavg())} on {os.cpu_count()} cores; ms per image / pair"
+        f"{' '.join(f'{v:.2f}' for v in os.getloadavg())} on {os.cpu_count()} cores, torch "
+        f"{torch.get_num_threads()} thread(s); ms per image / pair"
     )
-    extractor = SiftExtractor()
+    opencv, colmap = SiftExtractor(), ColmapSiftExtractor()
     cores = cv2.getNumThreads()
     for threads in (1, cores):
         cv2.setNumThreads(threads)
         detect = cpu_ms(
-            lambda: [extractor._sift.detectAndCompute(i, None) for i in images], args.repeats, len(images)
+            lambda: [opencv._sift.detectAndCompute(i, None) for i in images], args.repeats, len(images)
         )
-        extract = cpu_ms(lambda: extractor.extract(images), args.repeats, len(images))
+        extract = cpu_ms(lambda: opencv.extract(images), args.repeats, len(images))
         print(
-            f"SIFT, OpenCV on {threads} thread(s): detectAndCompute {detect[0]:6.1f} CPU "
+            f"sift (OpenCV on {threads} thread(s)): detectAndCompute {detect[0]:6.1f} CPU "
             f"{detect[1]:6.1f} wall | extract {extract[0]:6.1f} CPU {extract[1]:6.1f} wall"
         )
     cv2.setNumThreads(cores)
-    detected = extractor._sift.detectAndCompute(images[0], None)
-    replay = SiftExtractor()
-    replay._sift = SimpleNamespace(detectAndCompute=lambda image, mask: detected)
-    after = cpu_ms(lambda: replay.extract(images[:1]), args.repeats * 10)
-    print(
-        f"SIFT after detectAndCompute (to arrays, RootSIFT; {len(detected[0])} keypoints): {after[0]:.2f} CPU"
-    )
-    features = extractor.extract(images[: args.pairs + 1])
-    first = torch.from_numpy(features[0].descriptors)
-    others = [torch.from_numpy(f.descriptors) for f in features[1:]]
-    stacked = torch.cat(others)
-    torch.set_num_threads(1)
-    with torch.inference_mode():
-        product = cpu_ms(lambda: first @ others[0].T, args.repeats)
-        similarity = first @ others[0].T
-        top2 = cpu_ms(lambda: similarity.topk(2, dim=1), args.repeats)
-        transposed = cpu_ms(lambda: similarity.T.contiguous().argmax(dim=1), args.repeats)
-        blocked = cpu_ms(lambda: column_argmax(similarity), args.repeats)
+    extract = cpu_ms(lambda: colmap.extract(images), args.repeats, len(images))
+    print(f"sift-colmap (1 thread): extract {extract[0]:6.1f} CPU {extract[1]:6.1f} wall")
+    for label, extractor in (("sift", opencv), ("sift-colmap", colmap)):
+        features = extractor.extract(images[: args.pairs + 1])
+        first, others = features[0].descriptors, [f.descriptors for f in features[1:]]
+        mean = np.mean([len(f) for f in features])
         match = cpu_ms(lambda: mutual_nn_match(first, others[0], 0.9, None), args.repeats)
+        product = cpu_ms(lambda: first @ others[0].T, args.repeats)
+        with torch.inference_mode():
+            t_first, t_other = torch.from_numpy(first), torch.from_numpy(others[0])
+            reference = cpu_ms(lambda: torch_mutual_nn(t_first, t_other, 0.9), args.repeats)
+            same = all(
+                (
+                    torch_mutual_nn(t_first, torch.from_numpy(o), 0.9)
+                    == mutual_nn_match(first, o, 0.9, None)[0]
+                ).all()
+                for o in others
+            )
+        stacked = np.concatenate(others)
         one_by_one = cpu_ms(lambda: [first @ o.T for o in others], args.repeats, len(others))
         together = cpu_ms(lambda: first @ stacked.T, args.repeats, len(others))
-    print(
-        f"mutual NN {len(first)}x{len(others[0])}, torch on 1 thread, CPU: product {product[0]:5.1f}, "
-        f"top-2 per row {top2[0]:5.1f}, argmax per column: over the transposed copy {transposed[0]:5.1f}, "
-        f"column_argmax {blocked[0]:5.1f}; mutual_nn_match {match[0]:5.1f}"
-    )
-    print(
-        f"{len(others)} products one by one {one_by_one[0]:5.1f} CPU per pair, stacked into one "
-        f"{together[0]:5.1f} CPU per pair"
-    )
+        print(
+            f"mutual NN on {label} ({mean:.0f} keypoints per image), CPU: numpy product {product[0]:5.1f}, "
+            f"mutual_nn_match {match[0]:5.1f}; torch (the implementation it replaced) {reference[0]:5.1f}; "
+            f"same matches on {len(others)} pairs: {'yes' if same else 'NO'}; {len(others)} products one by one "
+            f"{one_by_one[0]:5.1f} per pair, stacked into one {together[0]:5.1f} per pair"
+        )
 
 
 if __name__ == "__main__":

@@ -252,10 +252,10 @@ def score(results: Path, owners: list[str], dataset) -> dict[str, list[float]]:
     return {condition: success_rates(errors) for condition, errors in by_condition.items()}
 
 
-def nocvl_localized(run_dir: Path, top: int) -> list[str]:
-    """The queries nocvl wrote a pose for, in its results file's order (its per-query log)."""
-    rows = [json.loads(line) for line in (run_dir / "logs" / f"top{top}.jsonl").read_text().splitlines()]
-    return [row["query"] for row in rows if row["localized"]]
+def nocvl_owners(results: Path) -> list[str]:
+    """The queries of nocvl's results file, in its order: it names each query in full (as hloc
+    does, a failed query has its top retrieved image's pose there and counts as a miss)."""
+    return [line.split()[0] for line in results.read_text().splitlines() if line.strip()]
 
 
 def prepare_inputs(args, work: Path):
@@ -408,7 +408,7 @@ def main() -> None:
         extractor = args.nocvl_features or "sift-colmap"
         print(
             "hloc: pycolmap SIFT (RootSIFT, first_octave 0, peak_threshold 0.01) + NN-ratio (mutual, ratio 0.8); "
-            f"nocvl: {extractor} (RootSIFT) + mnn (mutual, ratio 0.9) {args.nocvl_args}"
+            f"nocvl: {extractor} (RootSIFT) + mnn (mutual; ratio 0.9 unless set here:) {args.nocvl_args}"
         )
         nocvl_components = ["--features", extractor, "--matcher", "mnn"]
     else:
@@ -466,11 +466,7 @@ def main() -> None:
                 )
                 results = out / dataset.name / "bench" / f"results_top{args.top}.txt"
             # hloc writes a pose for every query (the top retrieved image's when PnP fails).
-            owners = (
-                [q.name for q in dataset.queries]
-                if tool == "hloc"
-                else nocvl_localized(out / dataset.name / "bench", args.top)
-            )
+            owners = [q.name for q in dataset.queries] if tool == "hloc" else nocvl_owners(results)
             runs[tool].append(run)
             scores[tool].append(score(results, owners, dataset))
             features = (
