@@ -56,7 +56,40 @@ def test_the_device_option_is_offered_by_exactly_the_torch_components():
     ):
         assert all(takes_device(registry.load(name)) for name in names)
     assert not takes_device(EXTRACTORS.load("sift"))
+    assert not takes_device(EXTRACTORS.load("sift-colmap"))
     assert not takes_device(MATCHERS.load("mnn"))
+
+
+CHECK_DEVICE = """
+import sys
+from nocvl.cli import build_parser
+from nocvl.commands.run import device_of
+from nocvl.errors import ConfigError
+args = build_parser().parse_args(["run", "--dataset", "synthetic", *sys.argv[1:]])
+try:
+    device_of(args)
+    print("ok", "torch" in sys.modules)
+except ConfigError as error:
+    print("error", error)
+"""
+
+
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        (["--features", "sift", "--matcher", "mnn"], "ok False"),  # no torch: 190 MiB of RSS saved
+        (["--features", "sift-colmap", "--device", "cpu"], "ok False"),
+        (["--features", "disk", "--matcher", "lightglue"], "ok True"),
+        (["--features", "sift", "--device", "cuda"], "error --device cuda: no CUDA device"),
+    ],
+)
+def test_device_is_checked_without_importing_torch_unless_a_component_needs_it(argv, expected):
+    """A SIFT + mutual-NN run never imports torch; --device cuda is still refused at once."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", CHECK_DEVICE, *argv], capture_output=True, text=True)
+    assert done.stdout.startswith(expected), done.stderr
 
 
 def test_a_reduced_precision_changes_the_identity_and_the_device_does_not():
