@@ -21,7 +21,26 @@ from ..errors import ConfigError
 from ..io.colmap import quiet_colmap
 from .base import LocalFeatures, resize_max, to_original_pixels
 
-NO_FEATURES = {"scales": np.zeros(0, np.float32), "oris": np.zeros(0, np.float32)}
+
+def no_features(image_size: tuple[int, int]) -> LocalFeatures:
+    """An image where SIFT finds nothing: empty arrays of the usual shapes."""
+    empty = np.zeros(0, np.float32)
+    return LocalFeatures(
+        np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32), empty, image_size,
+        {"scales": empty, "oris": empty},
+    )  # fmt: skip
+
+
+class _ImageByImage:
+    """SIFT extracts one image at a time, grayscale."""
+
+    grayscale = True
+
+    def extract(self, images: list[np.ndarray]) -> list[LocalFeatures]:
+        return [self._extract_one(image) for image in images]
+
+    def _extract_one(self, image: np.ndarray) -> LocalFeatures:
+        raise NotImplementedError
 
 
 def root_sift(descriptors: np.ndarray, eps: float = 1e-8) -> np.ndarray:
@@ -77,9 +96,7 @@ class SiftConfig:
         _check(self, "n_octave_layers", Integral, 1, "a whole number ≥ 1")
 
 
-class SiftExtractor:
-    grayscale = True
-
+class SiftExtractor(_ImageByImage):
     def __init__(self, **options: Any):
         self.config = SiftConfig(**options)
         self._sift = cv2.SIFT_create(  # type: ignore[attr-defined]  # opencv's stubs lack SIFT_create
@@ -92,22 +109,13 @@ class SiftExtractor:
     def identity(self) -> dict[str, Any]:
         return {"name": "sift", "opencv": cv2.__version__, **asdict(self.config)}
 
-    def extract(self, images: list[np.ndarray]) -> list[LocalFeatures]:
-        return [self._extract_one(image) for image in images]
-
     def _extract_one(self, image: np.ndarray) -> LocalFeatures:
         """image (H, W) uint8 → at most ``max_keypoints`` features, strongest first."""
         small, scale = resize_max(image, self.config.resize_max)
         keypoints, descriptors = self._sift.detectAndCompute(small, None)
         image_size = (image.shape[1], image.shape[0])
         if descriptors is None or not keypoints:
-            return LocalFeatures(
-                np.zeros((0, 2), np.float32),
-                np.zeros((0, 128), np.float32),
-                np.zeros(0, np.float32),
-                image_size,
-                dict(NO_FEATURES),
-            )
+            return no_features(image_size)
         count = len(keypoints)
         responses = np.fromiter((k.response for k in keypoints), np.float32, count)
         # OpenCV may return more than nfeatures when responses tie: keep the strongest.
@@ -148,15 +156,13 @@ class ColmapSiftConfig:
         _check(self, "first_octave", Integral, -1, "a whole number ≥ -1")
 
 
-class ColmapSiftExtractor:
+class ColmapSiftExtractor(_ImageByImage):
     """COLMAP's SIFT on the CPU, one thread per extractor (it holds the GIL while it runs).
 
     Its descriptors come quantised to bytes (value / 512 of a unit vector), kept as float32
     rows; its keypoints sit at COLMAP's pixel convention (top-left corner at 0) and are
     moved to nocvl's (centre of the top-left pixel at 0). COLMAP gives no detector score,
     so ``scores`` holds each keypoint's scale, coarsest first, as COLMAP's own cap ranks them."""
-
-    grayscale = True
 
     def __init__(self, **options: Any):
         import pycolmap
@@ -178,9 +184,6 @@ class ColmapSiftExtractor:
     def identity(self) -> dict[str, Any]:
         return {"name": "sift-colmap", "pycolmap": self._version, **asdict(self.config)}
 
-    def extract(self, images: list[np.ndarray]) -> list[LocalFeatures]:
-        return [self._extract_one(image) for image in images]
-
     def _extract_one(self, image: np.ndarray) -> LocalFeatures:
         """image (H, W) uint8 → at most ``max_keypoints`` features."""
         small, scale = resize_max(image, self.config.resize_max)
@@ -189,10 +192,7 @@ class ColmapSiftExtractor:
         )
         image_size = (image.shape[1], image.shape[0])
         if not len(keypoints):
-            empty = np.zeros((0, 2), np.float32)
-            return LocalFeatures(
-                empty, np.zeros((0, 128), np.float32), empty[:, 0], image_size, dict(NO_FEATURES)
-            )
+            return no_features(image_size)
         shape = np.array(
             [(k.x, k.y, k.compute_scale(), k.compute_orientation()) for k in keypoints], np.float32
         )  # (N, 4)
