@@ -311,6 +311,9 @@ def test_sigterm_flushes_and_exits_with_one_line(tmp_path, signum, code, word):
         env={**os.environ, "PYTHONPATH": str(REPO)},
         stderr=subprocess.PIPE,
         text=True,
+        # a test run started in the background (`cmd &`) inherits an ignored SIGINT, and
+        # Python then installs no KeyboardInterrupt handler: give the child the default back
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.time() + 60
     while not Path(f"{output}.started").exists() and process.poll() is None and time.time() < deadline:
