@@ -8,10 +8,12 @@ was measured no faster, so pairs are matched one product each.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from functools import cache
 from numbers import Real
 from typing import Any
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from ..errors import ConfigError
 from ..features.base import LocalFeatures
@@ -35,6 +37,12 @@ class MutualNNConfig:
                 )
 
 
+@cache
+def numpy_blas() -> Any:
+    """numpy's BLAS, to be limited around the products: found once per process."""
+    return ThreadpoolController().select(user_api="blas")
+
+
 def mutual_nn_match(
     desc0: np.ndarray, desc1: np.ndarray, ratio: float | None, max_distance: float | None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -44,11 +52,14 @@ def mutual_nn_match(
     Row i matches column j when j is the row's best and i the column's best (the first
     row reaching the column's maximum, argmax's tie rule). In numpy: its BLAS product and
     reductions along contiguous rows were 1.4-1.6x faster than torch's here and leave torch
-    unimported by a SIFT run (docs/performance.md)."""
+    unimported by a SIFT run (docs/performance.md). The product runs on one BLAS thread:
+    OpenBLAS rounds it differently on one and on two threads, and a pair must give the same
+    bits in every process of every executor."""
     n0 = len(desc0)
     if n0 == 0 or len(desc1) == 0:
         return np.full(n0, -1, np.int32), np.zeros(n0, np.float32)
-    similarity = desc0 @ desc1.T  # (N0, N1)
+    with numpy_blas().limit(limits=1):
+        similarity = desc0 @ desc1.T  # (N0, N1)
     rows = np.arange(n0)
     nn01 = similarity.argmax(axis=1)
     best = similarity[rows, nn01]
