@@ -30,34 +30,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-
-PAGE_KIB = os.sysconf("SC_PAGE_SIZE") // 1024
-TICKS = os.sysconf("SC_CLK_TCK")
-
-
-def tree_usage(root: int) -> tuple[float, float]:
-    """Resident MiB and CPU seconds (user + system, threads and reaped children included) of
-    ``root`` and every process below it."""
-    parents: dict[int, int] = {}
-    rss: dict[int, int] = {}
-    cpu: dict[int, int] = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as handle:
-                fields = handle.read().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        parents[int(entry)] = int(fields[1])
-        rss[int(entry)] = int(fields[21])
-        cpu[int(entry)] = sum(int(field) for field in fields[11:15])  # utime stime cutime cstime
-    pages, ticks, frontier = 0, 0, {root}
-    while frontier:
-        pages += sum(rss.get(pid, 0) for pid in frontier)
-        ticks += sum(cpu.get(pid, 0) for pid in frontier)
-        frontier = {pid for pid, parent in parents.items() if parent in frontier}
-    return pages * PAGE_KIB / 1024, ticks / TICKS
+from proctree import tree_usage
 
 
 def step_name(line: str) -> str | None:

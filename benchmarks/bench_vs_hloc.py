@@ -35,6 +35,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from proctree import tree_usage
+
 # Runs inside hloc's Python: one process, a marker line on stderr after each step.
 HLOC_DRIVER = r"""
 import copy, json, sys, types
@@ -93,7 +95,6 @@ NOCVL_STEPS = {
     "localization": "localize",
 }
 STEPS = ["start-up + extract", "match db pairs", "triangulate", "match queries", "localize", "exit"]
-CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 
 
 @dataclass
@@ -111,37 +112,13 @@ class ChildRun:
     steps: dict[str, Sample] = field(default_factory=dict)  # per step: its own wall and CPU, HWM at its end
 
 
-def _stat(pid: int | str) -> list[str] | None:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-
-
-def process_tree_cpu(root: int) -> float:
-    """User + system seconds of ``root`` and its live descendants (hloc's loader workers),
-    each with its ended, reaped children (``cutime``/``cstime``)."""
-    stats = {
-        int(entry.name): stat
-        for entry in Path("/proc").iterdir()
-        if entry.name.isdigit() and (stat := _stat(entry.name)) is not None
-    }
-    tree, frontier = {root}, [root]
-    while frontier:
-        parent = frontier.pop()
-        children = [pid for pid, stat in stats.items() if int(stat[1]) == parent and pid not in tree]
-        tree.update(children)
-        frontier += children
-    return sum(int(v) for pid in tree if pid in stats for v in stats[pid][11:15]) / CLOCK_TICKS
-
-
 def sample(pid: int, start: float) -> Sample | None:
     try:
         status = Path(f"/proc/{pid}/status").read_text()
     except OSError:
         return None
     hwm = next((int(line.split()[1]) for line in status.splitlines() if line.startswith("VmHWM:")), 0)
-    return Sample(time.perf_counter() - start, process_tree_cpu(pid), hwm / 1024)
+    return Sample(time.perf_counter() - start, tree_usage(pid)[1], hwm / 1024)
 
 
 def run_child(command: list[str], log_path: Path, step_of, env: dict[str, str] | None = None) -> ChildRun:

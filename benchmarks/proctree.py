@@ -1,0 +1,37 @@
+"""Resident memory and CPU time of a process and everything below it, from /proc (Linux):
+what the benchmarks that run nocvl or hloc as child processes measure."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+PAGE_MIB = os.sysconf("SC_PAGE_SIZE") / 2**20
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def _stat(pid: int | str) -> list[str] | None:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+
+
+def tree_usage(root: int) -> tuple[float, float]:
+    """(resident MiB, CPU seconds) of ``root`` and its live descendants; the CPU seconds are
+    user + system, threads and each process's reaped children (``cutime``/``cstime``) included."""
+    stats = {
+        int(entry.name): stat
+        for entry in Path("/proc").iterdir()
+        if entry.name.isdigit() and (stat := _stat(entry.name)) is not None
+    }
+    tree, frontier = {root}, [root]
+    while frontier:
+        parent = frontier.pop()
+        children = [pid for pid, stat in stats.items() if int(stat[1]) == parent and pid not in tree]
+        tree.update(children)
+        frontier += children
+    members = [stats[pid] for pid in tree if pid in stats]
+    pages = sum(int(stat[21]) for stat in members)
+    ticks = sum(int(value) for stat in members for value in stat[11:15])
+    return pages * PAGE_MIB, ticks / CLOCK_TICKS
