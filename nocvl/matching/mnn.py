@@ -51,8 +51,8 @@ def mutual_nn_match(
 
     Row i matches column j when j is the row's best and i the column's best (the first
     row reaching the column's maximum, argmax's tie rule). In numpy: its BLAS product and
-    reductions along contiguous rows were 1.4-1.6x faster than torch's here and leave torch
-    unimported by a SIFT run (docs/performance.md). The product runs on one BLAS thread:
+    reductions along contiguous rows were faster than torch's here (docs/performance.md) and
+    leave torch unimported by a SIFT run. The product runs on one BLAS thread:
     OpenBLAS rounds it differently on one and on two threads, and a pair must give the same
     bits in every process of every executor."""
     n0 = len(desc0)
