@@ -375,6 +375,13 @@ def test_report_of_a_vpr_run_has_its_recall_table_and_curve(tmp_path):
 # -- headless Chromium -------------------------------------------------------------------
 
 
+ALL_IMAGES_LOADED = """
+const pending = Array.from(document.images).filter(i => !i.complete);
+if (pending.length) pending[0].scrollIntoView();
+return pending.length === 0;
+"""
+
+
 def chromium_check(page: Path, profile: Path, screenshot: Path) -> dict[str, list]:
     """Open ``page`` in headless Chromium, bring every image into view, and collect failed
     requests, console errors and images that did not load; saves a screenshot."""
@@ -403,10 +410,9 @@ def chromium_check(page: Path, profile: Path, screenshot: Path) -> dict[str, lis
     try:
         driver.set_page_load_timeout(60)
         driver.get(page.as_uri())
-        driver.execute_script("for (const image of document.images) image.scrollIntoView();")
-        WebDriverWait(driver, 30).until(
-            lambda d: d.execute_script("return Array.from(document.images).every(i => i.complete)")
-        )
+        # The report's images load lazily: one pass of scrolling can skip past an image before
+        # Chromium's intersection check sees it, so each poll brings the first pending one into view.
+        WebDriverWait(driver, 60).until(lambda d: d.execute_script(ALL_IMAGES_LOADED))
         broken = driver.execute_script(
             "return Array.from(document.images).filter(i => i.naturalWidth === 0).map(i => i.src)"
         )
