@@ -2,12 +2,17 @@
 
 For each size N (database images) the city is generated, then `nocvl run` (SIFT + mutual
 NN, VLAD retrieval, exact search unless --search-opt) runs cold, each as its own
-subprocess; the run builds the city's SIFT reference model in its database-matches step.
+subprocess; the run's first step builds the city's SIFT model ("shipped model", as a
+released dataset ships one), the reference-model step re-triangulates it.
 A sampler reads the resident memory of the process and all its children every 0.2 s; a
-step's peak is the highest total while it ran, its CPU seconds those of the process tree
-(a step ends at the line `nocvl run` logs for it). The query count is the same for every
-size, so the query-side steps show what the database alone adds. The growth exponent of a
-step is the slope of log(seconds) against log(N), least squares over the sizes run.
+step's peak is the highest total while it ran or the run's own high-water mark
+(``VmHWM``, restarted at each step's line), whichever is higher; its CPU seconds are those
+of the process tree. A step ends at the line `nocvl run` logs for it, after it has handed
+its freed memory back (:func:`nocvl.steps.runs.release_free_memory`), so a step's peak
+holds what it allocated on top of what earlier steps still use, not what they freed. The
+query count is the same for every size, so the query-side steps show what the database
+alone adds. The growth exponent of a step is the slope of log(seconds) against log(N),
+least squares over the sizes run; the memory exponent likewise for the peak.
 ``--search-only`` times exact search alone (nocvl.retrieval.index, chunked flat inner
 product) of Aachen's 2 × 1,015 query descriptors against N seeded random unit database
 descriptors of VLAD's 8,192 dimensions, which needs no city.
@@ -30,7 +35,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from proctree import tree_usage
+from proctree import high_water_mib, reset_high_water, tree_usage
 
 
 def step_name(line: str) -> str | None:
@@ -69,8 +74,10 @@ def timed(command: list[str], label: str | None) -> list[dict]:
         name = step_name(line)
         if name is not None and label is None:
             now, (rss, cpu) = time.perf_counter(), tree_usage(process.pid)
+            top = max(peak[0], high_water_mib(process.pid))
+            reset_high_water(process.pid)
             steps.append(
-                {"step": name, "seconds": now - start, "cpu_seconds": cpu - cpu_start, "peak_mib": peak[0]}
+                {"step": name, "seconds": now - start, "cpu_seconds": cpu - cpu_start, "peak_mib": top}
             )
             start, cpu_start, peak[0] = now, cpu, rss
     _, status, usage = os.wait4(process.pid, 0)
@@ -182,7 +189,9 @@ def table(by_phase: dict[int, dict[str, list[dict]]]) -> str:
     sizes = sorted(results)
     names = list(dict.fromkeys(step["step"] for size in sizes for step in results[size]))
     head = (
-        "| step | " + " | ".join(f"N={n}: s / CPU s / peak MiB" for n in sizes) + " | exponent: time / CPU |"
+        "| step | "
+        + " | ".join(f"N={n}: s / CPU s / peak MiB" for n in sizes)
+        + " | exponent: time / CPU / memory |"
     )
     lines = [head, "|" + " --- |" * (len(sizes) + 2)]
     for name in names:
@@ -194,8 +203,8 @@ def table(by_phase: dict[int, dict[str, list[dict]]]) -> str:
             peak = max((s["peak_mib"] for s in step), default=0.0)
             cells.append(f"{seconds:.1f} / {cpu:.1f} / {peak:.0f}" if step else "–")
             if step:
-                found.append((size, seconds, cpu))
-        exponents = [growth([f[0] for f in found], [f[column] for f in found]) for column in (1, 2)]
+                found.append((size, seconds, cpu, peak))
+        exponents = [growth([f[0] for f in found], [f[column] for f in found]) for column in (1, 2, 3)]
         shown = " / ".join("–" if e is None or np.isnan(e) else f"{e:.2f}" for e in exponents)
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {shown} |")
     return "\n".join(lines)

@@ -35,3 +35,23 @@ def tree_usage(root: int) -> tuple[float, float]:
     pages = sum(int(stat[21]) for stat in members)
     ticks = sum(int(value) for stat in members for value in stat[11:15])
     return pages * PAGE_MIB, ticks / CLOCK_TICKS
+
+
+def high_water_mib(pid: int) -> float:
+    """The peak resident memory (``VmHWM``) of one process since it started or since
+    :func:`reset_high_water`; 0 when it is gone."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return 0.0
+    line = next((line for line in status.splitlines() if line.startswith("VmHWM:")), "VmHWM: 0 kB")
+    return int(line.split()[1]) / 1024
+
+
+def reset_high_water(pid: int) -> None:
+    """Start ``pid``'s ``VmHWM`` again from its current resident memory (Linux ≥ 4.0; the
+    same user). Nothing where that is not allowed: the peak then carries over."""
+    try:
+        Path(f"/proc/{pid}/clear_refs").write_text("5")
+    except OSError:
+        pass

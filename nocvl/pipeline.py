@@ -29,7 +29,7 @@ from .steps.localization import localize
 from .steps.matches import match_pairs
 from .steps.metrics import localization_metrics
 from .steps.pairs import rank_database
-from .steps.reference import reconstructed_model, retriangulated_model, shipped_model
+from .steps.reference import reconstructed_model, reference_matches, retriangulated_model, shipped_model
 from .steps.rerank import geometric_rerank
 from .steps.runs import RunResult, StepLog, cached_metrics, index_config, prepare_run_dir, run_folder
 from .workspace import Workspace, slug
@@ -70,7 +70,7 @@ def run_locked(
     ids = (extractor.identity(), matcher.identity())
     steps = StepLog()
     with open_executor(executor) as pool:
-        shipped_model(dataset, pool)
+        steps.add("shipped model", shipped_model(dataset, pool))
         dataset = reconstructed_model(dataset, features_c, matcher_c, ids, workspace, pool)
         descriptors = global_descriptors(
             dataset, config.retrieval, config.db_retrieval, workspace, pool, retriever
@@ -82,11 +82,11 @@ def run_locked(
             features_c, dataset.image_root, names, workspace.features(ids[0]), pool, batch_size_of(extractor)
         )
         steps.add("local features", features)
-        reference = retriangulated_model(
+        reference = reference_matches(
             dataset, features.path, matcher_c, ids, config.reference_pairs, workspace, pool
         )
         steps.add("database matches", reference.database_matches)
-        steps.record("reference model", 0 if reference.database_matches is None else 1, 1)
+        steps.add("reference model", retriangulated_model(dataset, features.path, reference, workspace))
         db_3d_only = isinstance(matcher, LocalizationAwareMatcher) and matcher.db_3d_only
         subsets = keypoints_with_3d(reference.model) if db_3d_only else None
         before_rerank = retrieved

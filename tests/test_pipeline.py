@@ -1,6 +1,9 @@
 """End to end on a small synthetic city: success rates, caching, determinism, resuming."""
 
 import json
+import platform
+import subprocess
+import sys
 
 import pytest
 
@@ -57,6 +60,24 @@ def test_run_writes_documented_outputs(first_run):
     results = (run_dir / "results_top10.txt").read_text().splitlines()
     assert len(results) == len(log)  # a line per query, failures with the top-1 fallback pose
     assert all(len(line.split()) == 8 for line in results)
+
+
+@pytest.mark.slow
+def test_each_step_reports_as_it_ends_in_the_order_of_the_flow(first_run):
+    # one line per step, so that a log's timestamps (and bench_scale) time each step alone:
+    # the database matching and the triangulation it feeds are two lines
+    _, result = first_run
+    names = [line.split(": ")[0] for line in result.steps]
+    assert names == [
+        "shipped model",  # the synthetic city's SIFT model, built by the first run on it
+        "global descriptors",
+        "local features",
+        "database matches",
+        "reference model",
+        "query matches",
+        "localization",
+    ]
+    assert all("computed" in line for line in result.steps[1:]), result.steps
 
 
 @pytest.mark.slow
@@ -130,3 +151,29 @@ def test_rerank_orders_the_shortlist_by_verified_matches_and_reports_both_recall
         assert inliers == sorted(inliers, reverse=True), query  # the top-10 by verified matches
     plain_pairs = (plain.run_dir / "pairs-query-vlad20.txt").read_text().splitlines()
     assert sorted(plain_pairs) == sorted(f"{q} {db}" for q, dbs in reranked.items() for db in dbs)
+
+
+@pytest.mark.skipif(
+    not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc", reason="glibc's malloc_trim"
+)
+def test_a_step_hands_the_memory_it_freed_back_to_the_system():
+    # A fresh process: 2,000 arrays of 96 KB (under glibc's mmap threshold, so on the heap),
+    # every other one freed: ~96 MB of holes that glibc keeps until it is asked to trim.
+    script = """
+import numpy as np
+from nocvl.steps.runs import release_free_memory
+
+def resident():
+    return int(next(l for l in open("/proc/self/status") if l.startswith("VmRSS")).split()[1]) / 1024
+
+arrays = [np.ones(12_000) for _ in range(2_000)]
+kept = arrays[::2]
+del arrays
+before = resident()
+release_free_memory()
+print(before - resident())
+"""
+    released = float(
+        subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
+    )
+    assert released > 48  # MiB: at least half of what was freed

@@ -48,20 +48,24 @@ logger = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Reference:
-    """The re-triangulated model and the database matching that built it."""
+    """Where the re-triangulated model goes and the database matching that builds it."""
 
     model: Path
     database_matches: StepResult | None  # None: the model was cached
+    pairs: tuple[tuple[str, str], ...] = ()  # the database pairs matched
 
 
-def shipped_model(dataset: Dataset, executor: Executor | None = None) -> None:
+def shipped_model(dataset: Dataset, executor: Executor | None = None) -> StepResult | None:
     """Build the model a generated dataset ships (``metadata["shipped_model"]``: SIFT +
     mutual NN over the generator's overlapping pairs, triangulated at the known poses) the
-    first time, into ``dataset.reference_model`` in the dataset's own folder."""
+    first time, into ``dataset.reference_model`` in the dataset's own folder. None for a
+    dataset that ships its model ready."""
     recipe = dataset.metadata.get("shipped_model")
     output = Path(dataset.reference_model)
-    if recipe is None or cached_model_usable(output):
-        return
+    if recipe is None:
+        return None
+    if cached_model_usable(output):
+        return StepResult(output, 0, 1)
     assert isinstance(recipe, Mapping), "the synthetic city's recipe: {'poses': folder, 'pairs': file}"
     import pycolmap
 
@@ -76,6 +80,7 @@ def shipped_model(dataset: Dataset, executor: Executor | None = None) -> None:
         extract_features(Component("features", sift), dataset.image_root, names, features, executor)
         match_pairs(Component("matcher", mnn), features, pairs, matches, executor)
         triangulate_reference(poses, dataset.image_root, features, matches, pairs, output, scratch=scratch)
+    return StepResult(output, 1, 1)
 
 
 def reconstructed_model(
@@ -159,7 +164,7 @@ def similar_image_pairs(
     return unique_pairs(retrieval_pairs(names, names, path, path, config.num_pairs + 1))
 
 
-def retriangulated_model(
+def reference_matches(
     dataset: Dataset,
     features: Path,
     matcher: Component,
@@ -168,22 +173,40 @@ def retriangulated_model(
     workspace: Workspace,
     executor: Executor | None = None,
 ) -> Reference:
-    """The dataset's model with new 3-D points from the run's features, matched over each
-    database image's ``num_pairs`` covisible images."""
-    original_dir = find_model_dir(dataset.reference_model)
+    """First half of the reference model: match each database image with its ``num_pairs``
+    covisible images (nothing when the model is cached). The dataset's model is read for
+    the pairs and dropped before matching, so matching holds no model in memory."""
     recipe = ["covisibility+poses", num_pairs, canonical(TriangulationConfig()), str(dataset.reference_model)]
     output = workspace.reference_model(*identities, recipe)
     if cached_model_usable(output):
         return Reference(output, None)
     import pycolmap
 
-    original = pycolmap.Reconstruction(str(original_dir))
-    pairs = reference_pairs(original, num_pairs)
+    pairs = reference_pairs(pycolmap.Reconstruction(str(find_model_dir(dataset.reference_model))), num_pairs)
     matches = match_pairs(
         matcher, features, pairs, workspace.matches(*identities), executor, description="database matches"
     )
+    return Reference(output, matches, tuple(pairs))
+
+
+def retriangulated_model(
+    dataset: Dataset, features: Path, reference: Reference, workspace: Workspace
+) -> StepResult:
+    """Second half: the dataset's model with new 3-D points triangulated from
+    ``reference``'s matches at the known poses, written to ``reference.model``."""
+    if reference.database_matches is None:
+        return StepResult(reference.model, 0, 1)
+    import pycolmap
+
+    original = pycolmap.Reconstruction(str(find_model_dir(dataset.reference_model)))
     model = triangulate_reference(
-        original, dataset.image_root, features, matches.path, pairs, output, scratch=workspace.scratch
+        original,
+        dataset.image_root,
+        features,
+        reference.database_matches.path,
+        reference.pairs,
+        reference.model,
+        scratch=workspace.scratch,
     )
     logger.info("reference model: %d points", model.num_points3D())
-    return Reference(output, matches)
+    return StepResult(reference.model, 1, 1)

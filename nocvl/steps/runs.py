@@ -3,9 +3,12 @@ one folder, the cached-metrics check, and the one-line report of each step."""
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import json
 import logging
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -54,9 +57,27 @@ class StepLog:
             self.record(name, result.computed, result.total)
 
     def record(self, name: str, computed: int, total: int) -> None:
+        release_free_memory()  # first, so that the line marks where the next step's memory starts
         line = f"{name}: {'cached' if computed == 0 else f'computed {computed} of {total}'}"
         self.lines.append(line)
         logger.info(line)
+
+
+@functools.cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    try:
+        return ctypes.CDLL(None).malloc_trim  # glibc; absent on macOS and musl
+    except (AttributeError, OSError):
+        return None
+
+
+def release_free_memory() -> None:
+    """Hand the heap's free pages back to the system (glibc's ``malloc_trim``; nothing
+    elsewhere). glibc keeps what a step freed: after the reference model's triangulation
+    of 1,000 images a run held 828 MiB resident, 219 MiB of it in use."""
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
 
 
 def comparable(record: dict[str, Any]) -> str:
