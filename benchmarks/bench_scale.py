@@ -13,6 +13,9 @@ holds what it allocated on top of what earlier steps still use, not what they fr
 query count is the same for every size, so the query-side steps show what the database
 alone adds. The growth exponent of a step is the slope of log(seconds) against log(N),
 least squares over the sizes run; the memory exponent likewise for the peak.
+Then, on the cold run's caches, each of ``--search-kinds`` (faiss IVF, HNSW) replaces
+exact search: the share of exact search's pairs it retrieves and the retrieval recall
+beside exact search's, i.e. the recall an approximate index costs at that size.
 ``--search-only`` times exact search alone (nocvl.retrieval.index, chunked flat inner
 product) of Aachen's 2 × 1,015 query descriptors against N seeded random unit database
 descriptors of VLAD's 8,192 dimensions, which needs no city.
@@ -26,13 +29,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from proctree import high_water_mib, reset_high_water, tree_usage
@@ -149,15 +153,86 @@ def phase_command(phase: str, size: int, queries: int, args: argparse.Namespace,
 
 
 def run_size(
-    size: int, queries: int, args: argparse.Namespace, done: dict[str, list[dict]], save: Callable[[], None]
+    size: int, queries: int, args: argparse.Namespace, done: dict[str, Any], save: Callable[[], None]
 ) -> None:
-    """Each phase not in ``done`` (a rerun resumes after the last phase that finished), saved as it ends."""
-    with tempfile.TemporaryDirectory(prefix="nocvl-scale-") as out:
-        for phase in PHASES:
-            if phase not in done:
-                command = phase_command(phase, size, queries, args, out)
-                done[phase] = timed(command, None if phase == "nocvl run" else phase)
-                save()
+    """Each phase not in ``done`` (a rerun resumes after the last phase that finished), saved
+    as it ends; then each of ``--search-kinds`` against exact search, from the cold run's caches."""
+    out = args.data_root / f"bench-scale-runs-n{size}"
+    for phase in PHASES:
+        if phase not in done:
+            if phase == "nocvl run":
+                shutil.rmtree(out, ignore_errors=True)  # cold: no cache of an earlier try
+            command = phase_command(phase, size, queries, args, str(out))
+            done[phase] = timed(command, None if phase == "nocvl run" else phase)
+            save()
+    searches = done.setdefault("search kinds", {})
+    for kind in args.search_kinds:
+        if kind not in searches:
+            searches[kind] = search_kind(kind, size, queries, args, out)
+            save()
+    if not args.keep_runs:
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def search_kind(kind: str, size: int, queries: int, args: argparse.Namespace, out: Path) -> dict[str, Any]:
+    """`nocvl run --search-opt kind=KIND` on the cold run's caches (only the pairs that
+    differ are matched again): its wall seconds, the share of exact search's pairs it
+    retrieved (in the same rank: ``same_rank``) and its retrieval recall beside exact search's."""
+    exact = out / "synthetic" / "vlad+sift+mnn"
+    if not (exact / "metrics.json").exists():
+        sys.exit(f"{exact}: the exact-search run of N={size} is gone; rerun without its 'nocvl run' entry")
+    command = phase_command("nocvl run", size, queries, args, str(out)) + [
+        "--search-opt",
+        f"kind={kind}",
+        "--run-name",
+        f"search-{kind}",
+    ]
+    start = time.perf_counter()
+    subprocess.run(command, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    seconds = time.perf_counter() - start
+    approximate = out / "synthetic" / f"search-{kind}"
+    pairs = [
+        next(folder.glob("pairs-query-*.txt")).read_text().splitlines() for folder in (exact, approximate)
+    ]
+    recall = [
+        json.loads((folder / "metrics.json").read_text())["retrieval"] for folder in (exact, approximate)
+    ]
+    return {
+        "seconds": seconds,
+        "pairs": len(pairs[0]),
+        "shared": len(set(pairs[0]) & set(pairs[1])) / len(pairs[0]),
+        "same_rank": sum(a == b for a, b in zip(*pairs)) / len(pairs[0]),
+        "recall": {"flat": recall[0], kind: recall[1]},
+    }
+
+
+def search_table(by_size: dict[int, dict[str, Any]]) -> str:
+    lines = [
+        "| N | index | run s (cached) | exact pairs found | same rank | day R@1 / R@10 | night R@1 / R@10 |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+
+    def row(size: int, name: str, recall: dict[str, Any], found: dict[str, Any] | None) -> str:
+        cells = [
+            f"{recall[c]['recall']['1']:.0f} / {recall[c]['recall']['10']:.0f}" for c in ("day", "night")
+        ]
+        shown = (
+            ["–"] * 3
+            if found is None
+            else [
+                f"{found['seconds']:.1f}",
+                f"{100 * found['shared']:.1f} %",
+                f"{100 * found['same_rank']:.1f} %",
+            ]
+        )
+        return f"| {size} | {name} | " + " | ".join(shown + cells) + " |"
+
+    for size, phases in sorted(by_size.items()):
+        kinds = phases.get("search kinds", {})
+        if kinds:
+            lines.append(row(size, "flat (exact)", next(iter(kinds.values()))["recall"]["flat"], None))
+        lines += [row(size, kind, found["recall"][kind], found) for kind, found in kinds.items()]
+    return "\n".join(lines)
 
 
 def exact_search_seconds(size: int, queries: int = 2 * 1015, dim: int = 8192, top_n: int = 50) -> float:
@@ -181,7 +256,7 @@ def growth(sizes: list[int], seconds: list[float]) -> float | None:
     return float(np.polyfit(np.log(sizes), np.log(seconds), 1)[0])
 
 
-def table(by_phase: dict[int, dict[str, list[dict]]]) -> str:
+def table(by_phase: dict[int, dict[str, Any]]) -> str:
     results = {
         size: [step for phase in PHASES for step in phases.get(phase, [])]
         for size, phases in by_phase.items()
@@ -218,6 +293,15 @@ def main() -> None:
     parser.add_argument("--queries", type=int, default=50, help="query poses of every city (default 50)")
     parser.add_argument("--num-pairs", type=int, default=10, help="retrieved images per query (default 10)")
     parser.add_argument("--search-opt", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument(
+        "--search-kinds",
+        type=lambda text: [kind for kind in text.split(",") if kind],
+        default=["ivf", "hnsw"],
+        help="approximate indexes to compare with exact search on each city (default ivf,hnsw; '' for none)",
+    )
+    parser.add_argument(
+        "--keep-runs", action="store_true", help="keep each size's run folder (DATA_ROOT/bench-scale-runs-nN)"
+    )
     parser.add_argument("--data-root", type=Path, default=Path("datasets"))
     parser.add_argument(
         "--json",
@@ -234,7 +318,7 @@ def main() -> None:
             print(f"exact search, 2,030 queries × {size} database descriptors of 8,192-D: {taken:.2f} s")
         print(f"time exponent {growth(sizes, seconds):.2f}; load average {os.getloadavg()}")
         return
-    results: dict[int, dict[str, list[dict]]] = {}
+    results: dict[int, dict[str, Any]] = {}
     if args.json and args.json.exists():
         results = {int(k): v for k, v in json.loads(args.json.read_text()).items()}
 
@@ -248,6 +332,7 @@ def main() -> None:
         run_size(size, args.queries, args, results.setdefault(size, {}), save)
         print(f"N={size}: {time.perf_counter() - start:.0f} s, load average {os.getloadavg()}", flush=True)
     print(table(results))
+    print(search_table(results))
 
 
 if __name__ == "__main__":
