@@ -51,9 +51,42 @@ def step_name(line: str) -> str | None:
     return name.split(" (")[0]  # 'reference model (123 points)' → 'reference model'
 
 
+class PeakSampler:
+    """The highest resident memory of a process tree, sampled every 0.2 s in a thread, since
+    the last :meth:`restart`. A sample that began before a restart is dropped, so one step's
+    peak never leaks into the next."""
+
+    def __init__(self, pid: int):
+        self.pid, self.peak, self.epoch = pid, 0.0, 0
+        self.lock, self.done = threading.Lock(), threading.Event()
+        self.thread = threading.Thread(target=self._sample, daemon=True)
+        self.thread.start()
+
+    def _sample(self) -> None:
+        while not self.done.is_set():
+            epoch = self.epoch
+            resident = tree_usage(self.pid)[0]
+            with self.lock:
+                if epoch == self.epoch:
+                    self.peak = max(self.peak, resident)
+            self.done.wait(0.2)
+
+    def restart(self, resident: float) -> float:
+        """The peak so far (the root process's ``VmHWM`` included); then start again from ``resident``."""
+        with self.lock:
+            top = max(self.peak, high_water_mib(self.pid))
+            reset_high_water(self.pid)
+            self.peak, self.epoch = resident, self.epoch + 1
+        return top
+
+    def stop(self) -> None:
+        self.done.set()
+        self.thread.join()
+
+
 def timed(command: list[str], label: str | None) -> list[dict]:
     """Run ``command``; each step it logs (or the whole command, named ``label``) with its
-    seconds, CPU seconds and peak MiB."""
+    seconds, CPU seconds, peak MiB and the resident MiB it started from."""
     process = subprocess.Popen(
         command,
         stderr=subprocess.PIPE,
@@ -61,33 +94,29 @@ def timed(command: list[str], label: str | None) -> list[dict]:
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
-    peak = [0.0]
-    done = threading.Event()
-
-    def sample() -> None:
-        while not done.is_set():
-            peak[0] = max(peak[0], tree_usage(process.pid)[0])
-            done.wait(0.2)
-
-    sampler = threading.Thread(target=sample, daemon=True)
-    sampler.start()
-    steps, start, cpu_start, tail = [], time.perf_counter(), 0.0, []
+    sampler = PeakSampler(process.pid)
+    steps: list[dict] = []
+    tail: list[str] = []
+    start, cpu_start, start_mib = time.perf_counter(), 0.0, 0.0
     assert process.stderr is not None
     for line in process.stderr:
         tail = (tail + [line])[-5:]
         name = step_name(line)
         if name is not None and label is None:
-            now, (rss, cpu) = time.perf_counter(), tree_usage(process.pid)
-            top = max(peak[0], high_water_mib(process.pid))
-            reset_high_water(process.pid)
+            now, (resident, cpu) = time.perf_counter(), tree_usage(process.pid)
             steps.append(
-                {"step": name, "seconds": now - start, "cpu_seconds": cpu - cpu_start, "peak_mib": top}
+                {
+                    "step": name,
+                    "seconds": now - start,
+                    "cpu_seconds": cpu - cpu_start,
+                    "peak_mib": sampler.restart(resident),
+                    "start_mib": start_mib,
+                }
             )
-            start, cpu_start, peak[0] = now, cpu, rss
+            start, cpu_start, start_mib = now, cpu, resident
     _, status, usage = os.wait4(process.pid, 0)
     code = os.waitstatus_to_exitcode(status)
-    done.set()
-    sampler.join()
+    sampler.stop()
     if code != 0:
         sys.exit(f"{' '.join(command)} failed ({code}):\n{''.join(tail)}")
     if label is not None:
@@ -96,7 +125,7 @@ def timed(command: list[str], label: str | None) -> list[dict]:
                 "step": label,
                 "seconds": time.perf_counter() - start,
                 "cpu_seconds": usage.ru_utime + usage.ru_stime,
-                "peak_mib": peak[0],
+                "peak_mib": sampler.peak,
             }
         )
     return steps
