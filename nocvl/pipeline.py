@@ -29,7 +29,7 @@ from .steps.localization import localize
 from .steps.matches import match_pairs
 from .steps.metrics import localization_metrics
 from .steps.pairs import rank_database
-from .steps.reference import reconstructed_model, reference_matches, retriangulated_model, shipped_model
+from .steps.reference import database_pairs, reconstructed_model, retriangulated_model, shipped_model
 from .steps.rerank import geometric_rerank
 from .steps.runs import RunResult, StepLog, cached_metrics, index_config, prepare_run_dir, run_folder
 from .workspace import Workspace, slug
@@ -82,11 +82,21 @@ def run_locked(
             features_c, dataset.image_root, names, workspace.features(ids[0]), pool, batch_size_of(extractor)
         )
         steps.add("local features", features)
-        reference = reference_matches(
-            dataset, features.path, matcher_c, ids, config.reference_pairs, workspace, pool
-        )
-        steps.add("database matches", reference.database_matches)
-        steps.add("reference model", retriangulated_model(dataset, features.path, reference, workspace))
+        reference = database_pairs(dataset, ids, config.reference_pairs, workspace)
+        steps.add("database pairs", reference)
+        if reference.pairs is not None:
+            db_matches = match_pairs(
+                matcher_c,
+                features.path,
+                reference.pairs,
+                workspace.matches(*ids),
+                pool,
+                None,
+                "database matches",
+            )
+            steps.add("database matches", db_matches)
+        model = retriangulated_model(dataset, features.path, workspace.matches(*ids), reference, workspace)
+        steps.add("reference model", model)
         db_3d_only = isinstance(matcher, LocalizationAwareMatcher) and matcher.db_3d_only
         subsets = keypoints_with_3d(reference.model) if db_3d_only else None
         before_rerank = retrieved

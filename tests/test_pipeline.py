@@ -65,13 +65,14 @@ def test_run_writes_documented_outputs(first_run):
 @pytest.mark.slow
 def test_each_step_reports_as_it_ends_in_the_order_of_the_flow(first_run):
     # one line per step, so that a log's timestamps (and bench_scale) time each step alone:
-    # the database matching and the triangulation it feeds are two lines
+    # the covisible pairs, their matching and the triangulation they feed are three lines
     _, result = first_run
     names = [line.split(": ")[0] for line in result.steps]
     assert names == [
         "shipped model",  # the synthetic city's SIFT model, built by the first run on it
         "global descriptors",
         "local features",
+        "database pairs",
         "database matches",
         "reference model",
         "query matches",

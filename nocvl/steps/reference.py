@@ -48,11 +48,19 @@ logger = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Reference:
-    """Where the re-triangulated model goes and the database matching that builds it."""
+    """Where the re-triangulated model goes, and the database pairs to triangulate it from
+    (None: the model is cached)."""
 
     model: Path
-    database_matches: StepResult | None  # None: the model was cached
-    pairs: tuple[tuple[str, str], ...] = ()  # the database pairs matched
+    pairs: tuple[tuple[str, str], ...] | None
+
+    @property
+    def computed(self) -> int:
+        return 0 if self.pairs is None else len(self.pairs)
+
+    @property
+    def total(self) -> int:
+        return self.computed
 
 
 def shipped_model(dataset: Dataset, executor: Executor | None = None) -> StepResult | None:
@@ -164,37 +172,29 @@ def similar_image_pairs(
     return unique_pairs(retrieval_pairs(names, names, path, path, config.num_pairs + 1))
 
 
-def reference_matches(
-    dataset: Dataset,
-    features: Path,
-    matcher: Component,
-    identities: tuple[dict, dict],
-    num_pairs: int,
-    workspace: Workspace,
-    executor: Executor | None = None,
+def database_pairs(
+    dataset: Dataset, identities: tuple[dict, dict], num_pairs: int, workspace: Workspace
 ) -> Reference:
-    """First half of the reference model: match each database image with its ``num_pairs``
-    covisible images (nothing when the model is cached). The dataset's model is read for
-    the pairs and dropped before matching, so matching holds no model in memory."""
+    """Each database image with its ``num_pairs`` covisible images in the dataset's model
+    (hloc's ``pairs_from_covisibility``), completed from the poses; none when the
+    re-triangulated model is cached. The model is read for the pairs and dropped, so the
+    matching that follows holds no model in memory."""
     recipe = ["covisibility+poses", num_pairs, canonical(TriangulationConfig()), str(dataset.reference_model)]
     output = workspace.reference_model(*identities, recipe)
     if cached_model_usable(output):
         return Reference(output, None)
     import pycolmap
 
-    pairs = reference_pairs(pycolmap.Reconstruction(str(find_model_dir(dataset.reference_model))), num_pairs)
-    matches = match_pairs(
-        matcher, features, pairs, workspace.matches(*identities), executor, description="database matches"
-    )
-    return Reference(output, matches, tuple(pairs))
+    model = pycolmap.Reconstruction(str(find_model_dir(dataset.reference_model)))
+    return Reference(output, tuple(reference_pairs(model, num_pairs)))
 
 
 def retriangulated_model(
-    dataset: Dataset, features: Path, reference: Reference, workspace: Workspace
+    dataset: Dataset, features: Path, matches: Path, reference: Reference, workspace: Workspace
 ) -> StepResult:
-    """Second half: the dataset's model with new 3-D points triangulated from
-    ``reference``'s matches at the known poses, written to ``reference.model``."""
-    if reference.database_matches is None:
+    """The dataset's model with new 3-D points triangulated from the matches of
+    ``reference.pairs`` at the known poses, written to ``reference.model``."""
+    if reference.pairs is None:
         return StepResult(reference.model, 0, 1)
     import pycolmap
 
@@ -203,7 +203,7 @@ def retriangulated_model(
         original,
         dataset.image_root,
         features,
-        reference.database_matches.path,
+        matches,
         reference.pairs,
         reference.model,
         scratch=workspace.scratch,
