@@ -35,7 +35,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from proctree import tree_usage
+from proctree import high_water_mib, tree_usage
 
 # Runs inside hloc's Python: one process, a marker line on stderr after each step.
 HLOC_DRIVER = r"""
@@ -113,12 +113,9 @@ class ChildRun:
 
 
 def sample(pid: int, start: float) -> Sample | None:
-    try:
-        status = Path(f"/proc/{pid}/status").read_text()
-    except OSError:
-        return None
-    hwm = next((int(line.split()[1]) for line in status.splitlines() if line.startswith("VmHWM:")), 0)
-    return Sample(time.perf_counter() - start, tree_usage(pid)[1], hwm / 1024)
+    """None once the process is gone (a live one always has a high-water mark)."""
+    hwm = high_water_mib(pid)
+    return Sample(time.perf_counter() - start, tree_usage(pid)[1], hwm) if hwm else None
 
 
 def run_child(command: list[str], log_path: Path, step_of, env: dict[str, str] | None = None) -> ChildRun:

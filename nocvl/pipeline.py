@@ -82,27 +82,22 @@ def run_locked(
             features_c, dataset.image_root, names, workspace.features(ids[0]), pool, batch_size_of(extractor)
         )
         steps.add("local features", features)
+        matches_path = workspace.matches(*ids)  # one file for the database, re-ranking and query pairs
         reference = database_pairs(dataset, ids, config.reference_pairs, workspace)
         steps.add("database pairs", reference)
         if reference.pairs is not None:
             db_matches = match_pairs(
-                matcher_c,
-                features.path,
-                reference.pairs,
-                workspace.matches(*ids),
-                pool,
-                None,
-                "database matches",
+                matcher_c, features.path, reference.pairs, matches_path, pool, None, "database matches"
             )
             steps.add("database matches", db_matches)
-        model = retriangulated_model(dataset, features.path, workspace.matches(*ids), reference, workspace)
+        model = retriangulated_model(dataset, features.path, matches_path, reference, workspace)
         steps.add("reference model", model)
         db_3d_only = isinstance(matcher, LocalizationAwareMatcher) and matcher.db_3d_only
         subsets = keypoints_with_3d(reference.model) if db_3d_only else None
         before_rerank = retrieved
         if config.rerank:
             retrieved, rematched = geometric_rerank(
-                retrieved, config.rerank, matcher_c, features.path, workspace.matches(*ids), pool, subsets
+                retrieved, config.rerank, matcher_c, features.path, matches_path, pool, subsets
             )
             steps.add("re-ranking matches", rematched)
         pairs = [(q, db) for q, dbs in retrieved.items() for db in dbs]
@@ -112,7 +107,7 @@ def run_locked(
         top = max(config.top_n)
         query_pairs = [(q, db) for q, dbs in retrieved.items() for db in dbs[:top]]
         matches = match_pairs(
-            matcher_c, features.path, query_pairs, workspace.matches(*ids), pool, subsets, "query matches"
+            matcher_c, features.path, query_pairs, matches_path, pool, subsets, "query matches"
         )
         steps.add("query matches", matches)
         identities = descriptors.identities if descriptors else {"retrieval": retriever.identity()}
