@@ -21,25 +21,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .config import DEFAULT_RETRIEVAL, ComponentConfig, canonical
-from .datasets.base import Dataset, VprDatasetSpec
+from .config import DEFAULT_RETRIEVAL, ComponentConfig
+from .datasets import load_vpr_dataset
+from .driver import create_components, open_run
 from .errors import ConfigError
 from .evaluate import POSITIVE_RADIUS_M
-from .executors import ExecutorConfig, open_executor
-from .images import check_images
-from .io.atomic import clean_scratch
-from .io.lock import output_lock
-from .io.text import write_pairs
-from .steps.components import Component, create
+from .executors import ExecutorConfig
 from .steps.descriptors import global_descriptors
-from .steps.features import extract_features
+from .steps.features import local_features
 from .steps.metrics import vpr_metrics
 from .steps.pairs import rank_database
 from .steps.rerank import geometric_rerank
-from .steps.runs import RunResult, StepLog, index_config, prepare_run_dir, run_folder
+from .steps.runs import RunResult
 from .steps.translation import translate_queries
-from .training.translate import query_translator
-from .workspace import Workspace
 
 RECALL_NS = (1, 5, 10, 20)
 
@@ -78,114 +72,33 @@ class VprConfig:
         return name.replace("/", "_").replace(":", "_")
 
 
-def load_vpr_dataset(name: str, data_root: Path, options: dict[str, Any]) -> Dataset:
-    """A registered VPR dataset, or any folder in the VPR layout."""
-    from .datasets import DATASETS
-    from .datasets.vpr import load_vpr_folder
-
-    if name in DATASETS.names():
-        spec = DATASETS.load(name, user_supplied=True)
-        if not isinstance(spec, VprDatasetSpec):
-            raise ConfigError(f"{name} is a localization dataset: run it with `nocvl run --dataset {name}`")
-        return spec.load_vpr(data_root, **options)
-    path = Path(name.removeprefix("vpr:"))
-    if not path.exists():
-        vpr_names = [n for n in DATASETS.names() if isinstance(DATASETS.load(n), VprDatasetSpec)]
-        raise ConfigError(f"'{name}' is neither a VPR dataset ({', '.join(vpr_names)}) nor a folder")
-    return load_vpr_folder(path, query_folders=options.get("query_folders"))
-
-
 def run_vpr(config: VprConfig, executor: ExecutorConfig = ExecutorConfig()) -> RunResult:
     """Recall@N of a retriever: the descriptors and pairs steps of ``nocvl run``, then
     recall against the dataset's UTM positions."""
-    retriever = create("retrieval", config.retrieval)
-    search = index_config(config.search)
+    parts = create_components(config, local_features=bool(config.rerank))
+    retrieval = parts.retrieval
     dataset = load_vpr_dataset(config.dataset, config.data_root, config.dataset_options)
-    check_images(dataset.image_root, [*dataset.database, *(q.name for q in dataset.queries)])
-    run_dir = run_folder(config.output_root, dataset.name, config.run_name or config.default_run_name())
-    with output_lock(config.output_root):
-        return run_vpr_locked(config, executor, dataset, run_dir, retriever, search)
-
-
-def run_vpr_locked(
-    config: VprConfig, executor: ExecutorConfig, dataset: Dataset, run_dir: Path, retriever: Any, search: Any
-) -> RunResult:
-    workspace = Workspace.for_images(dataset.image_root, config.output_root)
-    clean_scratch(workspace.scratch)
-    record = {"config": canonical(config), "dataset_root": str(dataset.image_root)}
-    prepare_run_dir(run_dir, record, executor, config.overwrite)
-    steps = StepLog(workspace.root / "costs.json")
-    with open_executor(executor) as pool:
-        translated = translate_queries(
-            dataset, query_translator(config.query_translation), workspace, retriever
-        )
-        steps.add("query translation", translated)
-        descriptors = global_descriptors(
-            dataset, config.retrieval, config.db_retrieval, workspace, pool, retriever, translated
-        )
-        steps.add("global descriptors", descriptors)
-        retrieved = before_rerank = rank_database(
-            dataset, config.num_pairs, descriptors, retriever, search
-        ).ranked()
-        identities = descriptors.identities if descriptors else {"retrieval": retriever.identity()}
+    with open_run(config, dataset, executor, dataset.image_root) as run:
+        ws, pool, log = run.workspace, run.executor, run.log
+        translated = log("query translation", translate_queries(dataset, parts.translator, ws))
+        descriptors = log("global descriptors", global_descriptors(dataset, translated, retrieval, ws, pool))
+        ranked = before_rerank = rank_database(dataset, descriptors, retrieval, config.num_pairs).ranked()
+        identities = descriptors.identities if descriptors else {"retrieval": retrieval.model.identity()}
         components = {k: v for k, v in identities.items() if v is not None}
-        if config.rerank:
-            retrieved, components["rerank"] = rerank_by_matches(
-                config, dataset, retrieved, workspace, pool, steps
+        if parts.local is not None:  # --rerank: the shortlisted images' features, then their matches
+            local = parts.local
+            shortlisted = dict.fromkeys(
+                name for q, dbs in ranked.items() for name in (q, *dbs[: config.rerank])
             )
-    write_pairs(
-        run_dir / f"predictions-top{config.num_pairs}.txt",
-        [(q, db) for q, dbs in retrieved.items() for db in dbs],
-    )
-    metrics = vpr_metrics(
-        dataset,
-        retrieved,
-        config.recall_ns,
-        config.radius_m,
-        descriptors.routes if descriptors else {},
-        {
-            **record,
-            "components": components,
-            "executor": executor.record(),
-            "cost": steps.cost(executor, len(dataset.database), len(dataset.queries)),
-        },
-        run_dir,
-        before_rerank if config.rerank else None,
-    )
-    return RunResult(run_dir, metrics, steps.lines)
-
-
-def rerank_by_matches(
-    config: VprConfig,
-    dataset: Dataset,
-    ranked: dict[str, list[str]],
-    workspace: Workspace,
-    executor: Any,
-    steps: StepLog,
-) -> tuple[dict[str, list[str]], dict[str, Any]]:
-    """Each query's top-N re-ordered by verified matches: the features of the shortlisted
-    images, then their matches (both cached like every step)."""
-    extractor, matcher = create("features", config.features), create("matcher", config.matcher)
-    matcher.check_features(extractor.identity())
-    ids = (extractor.identity(), matcher.identity())
-    names = list(
-        dict.fromkeys(name for query, dbs in ranked.items() for name in (query, *dbs[: config.rerank]))
-    )
-    features = extract_features(
-        Component("features", config.features, extractor),
-        dataset.image_root,
-        names,
-        workspace.features(ids[0]),
-        executor,
-    )
-    steps.add("local features", features)
-    reranked, matched = geometric_rerank(
-        ranked,
-        config.rerank,
-        Component("matcher", config.matcher, matcher),
-        features.path,
-        workspace.matches(*ids),
-        executor,
-    )
-    steps.add("re-ranking matches", matched)
-    return reranked, {"name": f"top-{config.rerank}", "features": ids[0], "matcher": ids[1]}
+            features = log("local features", local_features(shortlisted, dataset.image_root, local, ws, pool))
+            ranked = log(
+                "re-ranking matches", geometric_rerank(ranked, features, config.rerank, local, ws, pool)
+            ).ranked
+            components["rerank"] = {"name": f"top-{config.rerank}", **local.record()}
+        run.record["components"] = components
+        run.write_pairs(f"predictions-top{config.num_pairs}.txt", ranked)
+        metrics = vpr_metrics(
+            dataset, ranked, config.recall_ns, config.radius_m, descriptors.routes if descriptors else {},
+            run.metrics_record(), run.run_dir, before_rerank if config.rerank else None,
+        )  # fmt: skip
+        return run.result(metrics)

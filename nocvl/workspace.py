@@ -44,6 +44,13 @@ def label(identity: dict[str, Any]) -> str:
     return slug(str(identity.get("name", "component")))
 
 
+def query_pairs_name(run_name: str, num_pairs: int) -> str:
+    """The retrieval pairs file of a run, hloc's ``pairs-query-<retrieval><N>.txt``: named by
+    the run folder's retrieval part (its name up to the first ``+``), in the run folder and in
+    the pairs root (``--pairs-dir``)."""
+    return f"pairs-query-{slug(run_name.split('+')[0])}{num_pairs}.txt"
+
+
 def image_files(root: Path) -> Iterator[str]:
     """Every file under ``root``, as a name relative to it."""
     for folder, _, files in os.walk(root):

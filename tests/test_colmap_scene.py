@@ -95,7 +95,7 @@ def test_folder_scene(tmp_path: Path, text_model: bool) -> None:
     assert [q.name for q in dataset.queries] == list(truth)
     assert all(q.camera == CAMERA for q in dataset.queries)
     assert dataset.reference_model == scene / "sparse" / "0"
-    assert "reconstruction" not in dataset.metadata
+    assert dataset.model_to_build is None
     for name, pose in truth.items():
         assert np.allclose(dataset.ground_truth[name].R, pose.R, atol=1e-8)
         assert np.allclose(dataset.ground_truth[name].t, pose.t, atol=1e-8)
@@ -149,7 +149,8 @@ def test_images_only_scene_needs_reconstruction(tmp_path: Path) -> None:
     dataset = load_colmap_scene(str(scene), tmp_path)
     assert dataset.image_root == scene
     assert dataset.database == ("mapping/0.jpg", "mapping/1.jpg", "mapping/2.jpg")
-    assert dataset.metadata["reconstruction"]["pairs"] == "exhaustive"
+    assert dataset.model_to_build is not None and dataset.model_to_build.config.pairs == "exhaustive"
+    assert dataset.model_to_build.described_in == scene
     assert not dataset.reference_model.exists()
     (query,) = dataset.queries
     # No EXIF: COLMAP's guess, focal = 1.2 × the longer side, principal point at the centre.

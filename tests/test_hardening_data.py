@@ -16,6 +16,7 @@ from test_colmap_scene import CAMERA, camera_poses, scene_folder, write_colmap_m
 from test_robotcar import robotcar
 
 from nocvl.cli import main
+from nocvl.config import ComponentConfig
 from nocvl.datasets.aachen import AACHEN, AACHEN_DAY
 from nocvl.datasets.aachen_layout import load_aachen_layout, query_list_path
 from nocvl.datasets.base import Dataset, Query, check_unique_submission_names
@@ -28,6 +29,9 @@ from nocvl.io.text import read_pairs, write_poses
 from nocvl.registry import Registry
 from nocvl.retrieval import RETRIEVERS
 from nocvl.retrieval.files import PairsFileRetriever
+from nocvl.steps.components import LocalMatching
+from nocvl.steps.reference import reconstructed_model
+from nocvl.workspace import Workspace
 
 OUTSIDE_LINE = "../../../outside/secret.jpg SIMPLE_PINHOLE 480 640 505.22 240.0 320.0\n"
 
@@ -184,12 +188,15 @@ def test_a_scene_file_cannot_name_code_to_import(tmp_path: Path) -> None:
     toml = scene / "scene.toml"
     toml.write_text('[reconstruction]\npairs = "retrieval"\nretrieval = "this:s"\n')
     sys.modules.pop("this", None)
-    with pytest.raises(InputFileError) as error:
-        load_colmap_scene(str(toml), tmp_path)
+    dataset = load_colmap_scene(str(toml), tmp_path)  # read as data: nothing imported yet
+    with pytest.raises(InputFileError) as error:  # the reconstruction step refuses it before any work
+        reconstructed_model(dataset, LocalMatching.create(ComponentConfig("sift"), ComponentConfig("mnn")), Workspace(tmp_path / "ws"))
     assert str(error.value).startswith(f"{toml}: [reconstruction] retrieval 'this:s' is not a registered")
     assert "vlad" in str(error.value) and "this" not in sys.modules
+    assert not (tmp_path / "ws").exists()
     toml.write_text('[reconstruction]\npairs = "retrieval"\nretrieval = "vlad"\n')
-    assert load_colmap_scene(str(toml), tmp_path).metadata["reconstruction"]["retrieval"] == "vlad"
+    to_build = load_colmap_scene(str(toml), tmp_path).model_to_build
+    assert to_build is not None and to_build.config.retrieval == "vlad"
     assert RETRIEVERS.target("vlad") == "nocvl.retrieval.vlad:vlad_retriever"
 
 

@@ -80,7 +80,7 @@ def test_a_damaged_model_file_is_one_error_naming_it(
 
 @pytest.mark.slow
 def test_a_run_on_a_truncated_images_bin_names_it(small_city_root: Path, tmp_path: Path, capsys) -> None:
-    from nocvl.pipeline import load_dataset
+    from nocvl.datasets import load_dataset
 
     load_dataset("synthetic", small_city_root, {"scale": SMALL_CITY})  # generated once per session
     root = tmp_path / "data"

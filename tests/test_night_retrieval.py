@@ -307,7 +307,8 @@ def test_the_descriptor_step_extracts_into_the_matching_steps_features_file(scen
     from nocvl.executors import ExecutorConfig, open_executor
     from nocvl.features.sift import SiftExtractor
     from nocvl.io.text import CameraSpec
-    from nocvl.steps.descriptors import global_descriptors
+    from nocvl.retrieval.index import IndexConfig
+    from nocvl.steps.descriptors import Retrieval, global_descriptors
 
     root, names = scenes
     camera = CameraSpec("SIMPLE_PINHOLE", 64, 48, (50.0, 32.0, 24.0))
@@ -317,7 +318,8 @@ def test_the_descriptor_step_extracts_into_the_matching_steps_features_file(scen
     options = {"features": "sift", "feature_options": {"max_keypoints": 300}, **SMALL_VLAD}
     workspace = Workspace(tmp_path / "cache")
     with open_executor(ExecutorConfig("local")) as executor:
-        described = global_descriptors(dataset, ComponentConfig("vlad", options), None, workspace, executor)
+        retrieval = Retrieval.create(ComponentConfig("vlad", options), None, IndexConfig())
+        described = global_descriptors(dataset, None, retrieval, workspace, executor)
     assert described is not None and described.computed == len(names)
     features = workspace.features(SiftExtractor(max_keypoints=300).identity())
     assert extract_features(SiftExtractor(max_keypoints=300), root, names, features).computed == 0

@@ -13,6 +13,7 @@ import pytest
 from test_colmap_scene import rotation_about_y, scene_folder
 
 from nocvl.config import LocalizationConfig, ReconstructionConfig
+from nocvl.datasets.base import ModelToBuild
 from nocvl.datasets.colmap_scene import load_colmap_scene
 from nocvl.errors import ConfigError, NocvlError
 from nocvl.features.sift import SiftExtractor
@@ -21,15 +22,15 @@ from nocvl.localize import ReferenceIndex, localize_query
 from nocvl.matching.mnn import MutualNNMatcher
 from nocvl.sfm.reconstruct import exhaustive_pairs
 from nocvl.sfm.triangulate import epipolar_errors
-from nocvl.steps.components import Component
+from nocvl.steps.components import Component, LocalMatching
 from nocvl.steps.features import extract_features
 from nocvl.steps.matches import match_pairs
 from nocvl.steps.reference import reconstructed_model
 from nocvl.workspace import Workspace
 
 
-def components(extractor, matcher) -> tuple[Component, Component, tuple[dict, dict]]:
-    return (
+def components(extractor, matcher) -> LocalMatching:
+    return LocalMatching(
         Component("features", None, extractor),
         Component("matcher", None, matcher),
         (extractor.identity(), matcher.identity()),
@@ -76,20 +77,17 @@ def test_options_and_too_few_images(tmp_path: Path) -> None:
         ReconstructionConfig(pairs="sequential")
     scene, _ = scene_folder(tmp_path)
     dataset = load_colmap_scene(str(scene), tmp_path)
-    few = replace(dataset, database=dataset.database[:1], metadata={"reconstruction": {}})
+    to_build = ModelToBuild(ReconstructionConfig(), described_in=scene)
+    few = replace(dataset, database=dataset.database[:1], model_to_build=to_build)
     with pytest.raises(NocvlError, match="too few to reconstruct"):
-        reconstructed_model(few, *components(SiftExtractor(), MutualNNMatcher()), Workspace(tmp_path / "ws"))
+        reconstructed_model(few, components(SiftExtractor(), MutualNNMatcher()), Workspace(tmp_path / "ws"))
 
 
 def test_a_scene_with_a_model_is_left_alone(tmp_path: Path) -> None:
     scene, _ = scene_folder(tmp_path)
     dataset = load_colmap_scene(str(scene), tmp_path)
-    assert (
-        reconstructed_model(
-            dataset, *components(SiftExtractor(), MutualNNMatcher()), Workspace(tmp_path / "ws")
-        )
-        is dataset
-    )
+    assert dataset.model_to_build is None
+    assert reconstructed_model(dataset, components(SiftExtractor(), MutualNNMatcher()), Workspace(tmp_path / "ws")) is None
 
 
 @pytest.mark.slow
@@ -99,22 +97,22 @@ def test_sacre_coeur_images_only_to_night_localization(shared_data: Path, tmp_pa
     extractor, matcher = SiftExtractor(max_keypoints=2048, resize_max=1024), MutualNNMatcher()
     workspace = Workspace(tmp_path / "ws")
     with caplog.at_level(logging.INFO, logger="nocvl"):
-        built = reconstructed_model(dataset, *components(extractor, matcher), workspace)
+        step = reconstructed_model(dataset, components(extractor, matcher), workspace)
+    assert step is not None and step.computed == 1 and step.path == step.dataset.reference_model
+    built = step.dataset
     model = pycolmap.Reconstruction(str(built.reference_model))
     assert model.num_reg_images() >= 8 and model.num_points3D() >= 200
     assert set(built.database) == {image.name for image in model.images.values()}
     logs = [r.getMessage() for r in caplog.records if "registered" in r.getMessage()]
-    assert "reconstruction" not in built.metadata and len(logs) == 1
+    assert built.model_to_build is None and len(logs) == 1
     stamp = (built.reference_model / "points3D.bin").stat().st_mtime_ns
-    again = reconstructed_model(dataset, *components(extractor, matcher), workspace)
-    assert again.reference_model == built.reference_model
+    again = reconstructed_model(dataset, components(extractor, matcher), workspace)
+    assert again is not None and again.computed == 0 and again.dataset.reference_model == built.reference_model
     assert (built.reference_model / "points3D.bin").stat().st_mtime_ns == stamp
     # seeded: the same model again from scratch (a fresh cache)
     rebuilt = pycolmap.Reconstruction(
         str(
-            reconstructed_model(
-                dataset, *components(extractor, matcher), Workspace(tmp_path / "ws2")
-            ).reference_model
+            reconstructed_model(dataset, components(extractor, matcher), Workspace(tmp_path / "ws2")).path
         )
     )
     assert rebuilt.num_points3D() == model.num_points3D()

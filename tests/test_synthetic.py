@@ -163,7 +163,7 @@ def test_registry_entries_share_one_city_and_describe_the_shipped_model(data_roo
     assert len(both.queries) == 2 * len(night.queries)
     models = dataset_folder(data_root, 0.25, 0) / "3D-models"
     assert both.reference_model == models / "synthetic"  # built by the reference-model step
-    assert both.metadata["shipped_model"]["poses"] == str(models / "poses")
+    assert both.shipped_model is not None and both.shipped_model.poses == models / "poses"
     poses = pycolmap.Reconstruction(str(models / "poses"))
     assert set(both.database) == {image.name for image in poses.images.values()}
 

@@ -340,7 +340,7 @@ def test_vpr_describes_night_queries_from_their_translation(tmp_path: Path) -> N
 
 
 def result_queries(config):
-    from nocvl.vpr import load_vpr_dataset
+    from nocvl.datasets import load_vpr_dataset
 
     return load_vpr_dataset(config.dataset, config.data_root, {}).queries
 
@@ -359,7 +359,7 @@ def test_an_interrupted_translation_keeps_finished_images(tmp_path: Path, monkey
     monkeypatch.setattr(translation, "IMAGES_PER_CALL", 1)
     with pytest.raises(KeyboardInterrupt):
         translation.translate_queries(
-            dataset, InterruptingTodayGan(tmp_path / "ckpt", {"load_size": 16}), workspace, None
+            dataset, InterruptingTodayGan(tmp_path / "ckpt", {"load_size": 16}), workspace
         )
     (folder,) = (tmp_path / "out" / "cache").glob("*/translated-todaygan-*")
     files = [p for p in folder.rglob("*") if p.is_file()]
@@ -370,9 +370,9 @@ def test_an_interrupted_translation_keeps_finished_images(tmp_path: Path, monkey
         p for p in files if "partial" in p.name
     ]
     again = translation.translate_queries(
-        dataset, TodayGanTranslator(tmp_path / "ckpt", {"load_size": 16}), workspace, None
+        dataset, TodayGanTranslator(tmp_path / "ckpt", {"load_size": 16}), workspace
     )
-    assert (again.computed, again.total) == (1, 2) and all(path.is_file() for path in again.files.values())
+    assert again is not None and (again.computed, again.total) == (1, 2) and all(path.is_file() for path in again.files.values())
 
 
 def test_a_cut_generator_is_a_query_translator_too(tmp_path: Path) -> None:

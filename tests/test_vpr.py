@@ -16,7 +16,8 @@ from nocvl.datasets import DATASETS
 from nocvl.datasets.vpr import TOKYO247, load_vpr_folder, parse_vpr_name, tokyo247_condition
 from nocvl.errors import ConfigError, InputFileError, MissingFileError
 from nocvl.images import read_image
-from nocvl.vpr import VprConfig, load_vpr_dataset, run_vpr
+from nocvl.datasets import load_vpr_dataset
+from nocvl.vpr import VprConfig, run_vpr
 
 COLORS = [
     (200, 30, 30),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .run import default_data_root
+from .run import add_root_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,8 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--matcher", help="other matcher than the paper's")
     for flag in ("--retrieval-opt", "--feature-opt", "--matcher-opt", "--dataset-opt"):
         parser.add_argument(flag, action="append", metavar="KEY=VALUE", help="over every row's options")
-    parser.add_argument("--data-root", type=Path, default=default_data_root())
-    parser.add_argument("--out", type=Path, default=Path("outputs"), help="output root (default outputs/)")
+    add_root_arguments(parser)
     parser.add_argument("--device", help="torch device of every network (default auto)")
 
 

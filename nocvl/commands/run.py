@@ -13,6 +13,17 @@ def default_data_root() -> Path:
     return Path(os.environ.get("NOCVL_DATA_ROOT", "datasets"))
 
 
+def add_root_arguments(parser: argparse.ArgumentParser) -> None:
+    """Where datasets are read and outputs written (run, vpr, paper)."""
+    parser.add_argument(
+        "--data-root",
+        type=Path,
+        default=default_data_root(),
+        help="where datasets live (default $NOCVL_DATA_ROOT or datasets/)",
+    )
+    parser.add_argument("--out", type=Path, default=Path("outputs"), help="output root (default outputs/)")
+
+
 def add_component_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by commands that build retrievers (run, vpr)."""
     parser.add_argument(
@@ -45,12 +56,6 @@ def add_component_arguments(parser: argparse.ArgumentParser) -> None:
         help="todaygan: the released checkpoint folder (150_net_G0.pth … 150_net_G3.pth); cut: latest_net_G.pth",
     )
     parser.add_argument(
-        "--data-root",
-        type=Path,
-        default=default_data_root(),
-        help="where datasets live (default $NOCVL_DATA_ROOT or datasets/)",
-    )
-    parser.add_argument(
         "--dataset-opt",
         action="append",
         metavar="KEY=VALUE",
@@ -62,7 +67,7 @@ def add_component_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="nearest-neighbour search, e.g. kind=ivf nprobe=32 (default exact)",
     )
-    parser.add_argument("--out", type=Path, default=Path("outputs"), help="output root (default outputs/)")
+    add_root_arguments(parser)
     parser.add_argument(
         "--executor",
         choices=("local", "processes", "ray"),
@@ -245,15 +250,17 @@ def parse_top_n(text: str) -> tuple[int, ...]:
     return values
 
 
-def build_config(args: argparse.Namespace):
-    from ..config import LocalizationConfig, RunConfig, parse_options
+def shared_fields(args: argparse.Namespace, defaults: dict) -> dict:
+    """The configuration fields ``nocvl run`` and ``nocvl vpr`` share, from their shared flags:
+    components (``defaults``: a recipe's or the configuration's, where no flag names one), the
+    dataset, search and translation options, and where the run reads and writes."""
+    from ..config import parse_options
 
     device = device_of(args)
-    chosen = recipe_defaults(args)
-    return RunConfig(
+    return dict(
         dataset=args.dataset,
         retrieval=component(
-            args.retrieval, args.retrieval_opt, "--retrieval-opt", args.weights, device, chosen["retrieval"]
+            args.retrieval, args.retrieval_opt, "--retrieval-opt", args.weights, device, defaults["retrieval"]
         ),
         db_retrieval=(
             component(args.db_retrieval, args.db_retrieval_opt, "--db-retrieval-opt", args.db_weights, device)
@@ -261,11 +268,26 @@ def build_config(args: argparse.Namespace):
             else None
         ),
         features=component(
-            args.features, args.feature_opt, "--feature-opt", None, device, chosen["features"]
+            args.features, args.feature_opt, "--feature-opt", None, device, defaults["features"]
         ),
-        matcher=component(args.matcher, args.matcher_opt, "--matcher-opt", None, device, chosen["matcher"]),
+        matcher=component(args.matcher, args.matcher_opt, "--matcher-opt", None, device, defaults["matcher"]),
         dataset_options=parse_options(args.dataset_opt, "--dataset-opt"),
         search=parse_options(args.search_opt, "--search-opt"),
+        rerank=args.rerank,
+        query_translation=translation_of(args),
+        output_root=args.out,
+        data_root=args.data_root,
+        run_name=args.run_name,
+        overwrite=args.overwrite,
+    )
+
+
+def build_config(args: argparse.Namespace):
+    from ..config import LocalizationConfig, RunConfig
+
+    chosen = recipe_defaults(args)
+    return RunConfig(
+        **shared_fields(args, chosen),
         localization=LocalizationConfig(
             ransac_max_error=args.ransac_max_error,
             covisibility_clustering=args.covisibility_clustering,
@@ -275,13 +297,7 @@ def build_config(args: argparse.Namespace):
         num_pairs=args.num_pairs
         if args.num_pairs is not None
         else chosen.get("num_pairs", RunConfig.num_pairs),
-        rerank=args.rerank,
-        query_translation=translation_of(args),
-        output_root=args.out,
-        data_root=args.data_root,
         pairs_root=args.pairs_dir,
-        run_name=args.run_name,
-        overwrite=args.overwrite,
     )
 
 

@@ -4,14 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .run import (
-    add_component_arguments,
-    add_matching_arguments,
-    component,
-    device_of,
-    executor_config,
-    translation_of,
-)
+from .run import add_component_arguments, add_matching_arguments, executor_config, parse_top_n, shared_fields
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,42 +23,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="recompute this run's outputs")
 
 
-def run(args: argparse.Namespace) -> int:
-    from ..config import parse_options
+def build_config(args: argparse.Namespace):
     from ..errors import ConfigError
-    from ..steps.metrics import format_recall
-    from ..vpr import VprConfig, run_vpr
-    from .run import parse_top_n
+    from ..vpr import VprConfig
 
     if args.radius <= 0:
         raise ConfigError(f"--radius {args.radius} must be positive (metres)")
-    device = device_of(args)
-    config = VprConfig(
-        dataset=args.dataset,
-        retrieval=component(
-            args.retrieval, args.retrieval_opt, "--retrieval-opt", args.weights, device, VprConfig.retrieval
-        ),
-        db_retrieval=(
-            component(args.db_retrieval, args.db_retrieval_opt, "--db-retrieval-opt", args.db_weights, device)
-            if args.db_retrieval
-            else None
-        ),
-        dataset_options=parse_options(args.dataset_opt, "--dataset-opt"),
-        search=parse_options(args.search_opt, "--search-opt"),
-        recall_ns=parse_top_n(args.recall),
-        radius_m=args.radius,
-        output_root=args.out,
-        rerank=args.rerank,
-        features=component(
-            args.features, args.feature_opt, "--feature-opt", None, device, VprConfig.features
-        ),
-        matcher=component(args.matcher, args.matcher_opt, "--matcher-opt", None, device, VprConfig.matcher),
-        query_translation=translation_of(args),
-        data_root=args.data_root,
-        run_name=args.run_name,
-        overwrite=args.overwrite,
+    defaults = {key: getattr(VprConfig, key) for key in ("retrieval", "features", "matcher")}
+    return VprConfig(
+        **shared_fields(args, defaults), recall_ns=parse_top_n(args.recall), radius_m=args.radius
     )
-    result = run_vpr(config, executor_config(args))
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..steps.metrics import format_recall
+    from ..vpr import run_vpr
+
+    result = run_vpr(build_config(args), executor_config(args))
     print(format_recall(result.metrics))
     print(f"\noutputs: {result.run_dir}")
     return 0

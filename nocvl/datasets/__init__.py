@@ -5,12 +5,13 @@ Each entry is a :class:`~nocvl.datasets.base.DatasetSpec` object.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from ..registry import Registry
 
 if TYPE_CHECKING:  # the entries import it when loaded; listing names stays light
-    from .base import DatasetSpec
+    from .base import Dataset, DatasetSpec
 
 DATASETS: Registry[DatasetSpec] = Registry(
     kind="dataset",
@@ -39,3 +40,30 @@ DATASETS: Registry[DatasetSpec] = Registry(
     },
     entry_point_group="nocvl.datasets",
 )
+
+
+def load_dataset(name: str, data_root: Path, options: dict[str, Any]) -> Dataset:
+    """A registered localization dataset (``nocvl run --dataset``), or ``colmap:<scene>``."""
+    if name.startswith("colmap:"):
+        from .colmap_scene import load_colmap_scene
+
+        return load_colmap_scene(name[len("colmap:") :], data_root)
+    return DATASETS.load(name, user_supplied=True).load(data_root, **options)
+
+
+def load_vpr_dataset(name: str, data_root: Path, options: dict[str, Any]) -> Dataset:
+    """A registered VPR dataset (``nocvl vpr --dataset``), or any folder in the VPR layout."""
+    from ..errors import ConfigError
+    from .base import VprDatasetSpec
+    from .vpr import load_vpr_folder
+
+    if name in DATASETS.names():
+        spec = DATASETS.load(name, user_supplied=True)
+        if not isinstance(spec, VprDatasetSpec):
+            raise ConfigError(f"{name} is a localization dataset: run it with `nocvl run --dataset {name}`")
+        return spec.load_vpr(data_root, **options)
+    path = Path(name.removeprefix("vpr:"))
+    if not path.exists():
+        vpr_names = [n for n in DATASETS.names() if isinstance(DATASETS.load(n), VprDatasetSpec)]
+        raise ConfigError(f"'{name}' is neither a VPR dataset ({', '.join(vpr_names)}) nor a folder")
+    return load_vpr_folder(path, query_folders=options.get("query_folders"))

@@ -18,6 +18,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from ..config import ReconstructionConfig
 from ..errors import ConfigError, NocvlError
 from ..io.text import CameraSpec, Pose
 
@@ -45,6 +46,25 @@ def full_name(name: str) -> str:
 
 
 @dataclass(frozen=True)
+class ShippedModel:
+    """A generated dataset's reference model, built into ``Dataset.reference_model`` the first
+    time a run needs it (:func:`nocvl.steps.reference.shipped_model`): SIFT + mutual nearest
+    neighbours over ``pairs`` and pose neighbours, triangulated at the known ``poses``."""
+
+    poses: Path  # COLMAP model folder with every image's known pose and no points
+    pairs: Path  # text file of overlapping image pairs (hloc's pairs format)
+
+
+@dataclass(frozen=True)
+class ModelToBuild:
+    """An images-only scene's model, reconstructed from its database images with the run's
+    local features (:func:`nocvl.steps.reference.reconstructed_model`)."""
+
+    config: ReconstructionConfig
+    described_in: Path  # the scene's folder or file, named in errors
+
+
+@dataclass(frozen=True)
 class Dataset:
     name: str
     image_root: Path
@@ -54,7 +74,9 @@ class Dataset:
     ground_truth: Mapping[str, Pose] | None = None  # query name → world→camera pose
     submission_name: Callable[[str], str] = full_name  # query name → results-file name
     retrieval_group: Callable[[str], str] | None = None  # restrict retrieval to one group
-    metadata: Mapping[str, object] = field(default_factory=dict)
+    shipped_model: ShippedModel | None = None  # reference_model is built on first use
+    model_to_build: ModelToBuild | None = None  # no model: reconstruct one (reference_model unused)
+    metadata: Mapping[str, object] = field(default_factory=dict)  # descriptive only, never steers a step
 
     def __post_init__(self) -> None:
         check_unique_submission_names(self)
@@ -62,6 +84,11 @@ class Dataset:
     @property
     def conditions(self) -> list[str]:
         return sorted({query.condition for query in self.queries})
+
+    @property
+    def image_names(self) -> list[str]:
+        """The database images, then the queries."""
+        return [*self.database, *(query.name for query in self.queries)]
 
     def query(self, name: str) -> Query:
         for query in self.queries:

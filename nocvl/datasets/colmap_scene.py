@@ -23,10 +23,11 @@ A TOML (or JSON) dataset file names the same parts explicitly, paths relative to
     [reconstruction]               # optional: how a missing model is built
     pairs = "exhaustive"           # or "retrieval" (with retrieval = "vlad", num_pairs = 20)
 
-Images-only scenes carry ``metadata["reconstruction"]``; :mod:`nocvl.sfm.reconstruct`
-builds their model with the run's local features. A dataset file is data: every image
-name it leads to stays inside ``image_root``, its ``name`` is one folder name, and its
-``retrieval`` is a registered retriever (a file never makes nocvl import code).
+Images-only scenes carry a ``model_to_build``; :mod:`nocvl.sfm.reconstruct` builds their
+model with the run's local features. A dataset file is data: every image name it leads to
+stays inside ``image_root``, its ``name`` is one folder name, and its ``retrieval`` must be
+a registered retriever (checked by the reconstruction step before it starts: a file never
+makes nocvl import code).
 """
 
 from __future__ import annotations
@@ -39,11 +40,12 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ConfigError, InputFileError, MissingFileError, NocvlError, UnknownNameError
+from ..config import ReconstructionConfig
+from ..errors import ConfigError, InputFileError, MissingFileError, NocvlError
 from ..io.colmap import MODEL_FILES, model_image_names
 from ..io.paths import check_names_inside, resolve_inside, safe_component
 from ..io.text import CameraSpec, Pose, content_lines, read_poses, read_query_list
-from .base import Dataset, Query, check_options
+from .base import Dataset, ModelToBuild, Query, check_options
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".JPG", ".JPEG", ".PNG")
 MODEL_CANDIDATES = ("sparse/0", "sparse", "model")
@@ -205,26 +207,11 @@ def check_description(path: Path, description: Any) -> None:
         raise InputFileError(
             path, None, "'reconstruction' is not a table", "write its keys under [reconstruction]"
         )
-    from ..config import ReconstructionConfig
-
     check_options(ReconstructionConfig, reconstruction, f"{path}: [reconstruction]")
     try:
         ReconstructionConfig(**reconstruction)
     except ConfigError as error:
         raise InputFileError(path, None, f"[reconstruction]: {error}", "fix the value") from None
-    if "retrieval" in reconstruction:
-        from ..retrieval import RETRIEVERS  # the registry's table only: no retriever is imported
-
-        try:
-            RETRIEVERS.target(reconstruction["retrieval"])
-        except UnknownNameError as error:
-            raise InputFileError(
-                path,
-                None,
-                f"[reconstruction] retrieval '{error.name}' is not a registered retriever",
-                f"use one of {', '.join(error.valid)} (a module:attribute "
-                "retriever is taken only from the command line)",
-            ) from None
 
 
 def describe_scene(spec: str, data_root: Path) -> tuple[dict[str, Any], Path]:
@@ -247,7 +234,7 @@ def describe_scene(spec: str, data_root: Path) -> tuple[dict[str, Any], Path]:
         check_description(path, description)
         description.setdefault("name", safe_component(path.stem, f"the file name of {path}"))
         folder = path.parent
-    resolved = dict(description)
+    resolved = {**description, "source": path}
     for key in ("image_root", "model", "ground_truth"):
         if key in description:
             resolved[key] = folder / description[key]
@@ -349,9 +336,10 @@ def load_colmap_scene(spec: str, data_root: Path) -> Dataset:
             "Fix: keep query images out of the database folder and the model"
         )
     truth = _ground_truth(description["ground_truth"], queries, image_root)
-    metadata: dict[str, Any] = {"source": str(folder.resolve())}
+    to_build = None
     if model is None:
-        metadata["reconstruction"] = {**DEFAULT_RECONSTRUCTION, **description.get("reconstruction", {})}
+        options = {**DEFAULT_RECONSTRUCTION, **description.get("reconstruction", {})}
+        to_build = ModelToBuild(ReconstructionConfig(**options), described_in=description["source"])
     return Dataset(
         name=str(description["name"]),
         image_root=image_root,
@@ -359,5 +347,6 @@ def load_colmap_scene(spec: str, data_root: Path) -> Dataset:
         queries=tuple(queries),
         reference_model=Path(model) if model is not None else folder / "sparse",
         ground_truth=truth or None,
-        metadata=metadata,
+        model_to_build=to_build,
+        metadata={"source": str(folder.resolve())},
     )

@@ -121,6 +121,8 @@ class Mark:
 # The unit of one item of each step, for the per-item rates.
 ITEMS = {
     "shipped model": "model",
+    "reconstruction": "model",
+    "query translation": "image",
     "global descriptors": "image",
     "local features": "image",
     "database pairs": "pair",

@@ -16,18 +16,19 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-from tqdm import tqdm
 
 from ..config import ComponentConfig
 from ..datasets.base import Dataset
 from ..errors import ConfigError
-from ..executors import Executor, LocalExecutor
+from ..executors import Executor
 from ..images import chunks, iter_images
-from ..io.h5 import GLOBAL_DESCRIPTOR, ResumableH5Writer
+from ..io.h5 import GLOBAL_DESCRIPTOR
 from ..retrieval.base import GlobalRetriever, PairsProvider, StoredFeaturesRetriever
+from ..retrieval.index import IndexConfig
 from ..workspace import Workspace
+from .base import StepResult, fill_h5, not_stored
 from .components import Component, create
-from .features import StepResult, extract_features
+from .features import extract_features
 from .translation import TranslatedQueries
 
 logger = logging.getLogger(__name__)
@@ -47,7 +48,7 @@ class ImageDescriber(Protocol):
 
 @dataclass
 class DescribeTask:
-    """Describe a shard of images; returns ``[(name, (dim,) float32), …]``.
+    """Describe a shard of images; returns ``[(name, {"global_descriptor": (dim,) float32}), …]``.
 
     A worker builds its own model and re-runs ``prepare`` on ``database`` (which reads
     what the driver learned and cached under ``workdir``, e.g. a VLAD vocabulary)."""
@@ -70,15 +71,19 @@ class DescribeTask:
             model.prepare(self.image_root, self.database, self.workdir)
         return model
 
-    def run(self, model: ImageDescriber, names: list[str]) -> list[tuple[str, np.ndarray]]:
+    def run(self, model: ImageDescriber, names: list[str]) -> list[tuple[str, dict[str, np.ndarray]]]:
         if isinstance(model, StoredFeaturesRetriever):
-            return [(name, d.astype(np.float32)) for name, d in model.describe_stored(names)]
+            return [
+                (name, {GLOBAL_DESCRIPTOR: d.astype(np.float32)}) for name, d in model.describe_stored(names)
+            ]
         results = []
         sources = [str(self.files.get(name, name)) for name in names]  # an absolute path replaces root / name
         images = (image for _, image in iter_images(self.image_root, sources))
         for batch in chunks(zip(names, images), self.batch_size):
             descriptors = model.describe([image for _, image in batch])
-            results += [(name, d.astype(np.float32)) for (name, _), d in zip(batch, descriptors)]
+            results += [
+                (name, {GLOBAL_DESCRIPTOR: d.astype(np.float32)}) for (name, _), d in zip(batch, descriptors)
+            ]
         return results
 
 
@@ -98,29 +103,58 @@ def extract_global_descriptors(
         if isinstance(retriever, DescribeTask)
         else DescribeTask(Component("retrieval", None, retriever), Path(image_root), batch_size=batch_size)
     )
-    with ResumableH5Writer(output, GLOBAL_DESCRIPTOR) as writer:
-        done = writer.done()
-        unique = list(dict.fromkeys(names))
-        todo = [name for name in unique if name not in done]
-        if todo:
-            with tqdm(total=len(todo), desc=description, unit="img", leave=False) as progress:
-                for results in (executor or LocalExecutor()).map(task, list(chunks(todo, IMAGES_PER_SHARD))):
-                    for name, descriptor in results:
-                        writer.add(name, {GLOBAL_DESCRIPTOR: descriptor})
-                    progress.update(len(results))
-    return StepResult(Path(output), len(todo), len(unique))
+    unique, pending = not_stored(list(names))
+    return fill_h5(
+        output, GLOBAL_DESCRIPTOR, unique, pending, task, IMAGES_PER_SHARD, executor, description, "img"
+    )
 
 
-@dataclass
-class Descriptors:
-    """Where each image's global descriptor is, and which model made it."""
+@dataclass(frozen=True)
+class Retrieval:
+    """The run's retrievers, built and checked before any dataset is loaded: ``retriever``
+    describes every image, or with ``db_retriever`` (partial divide-and-conquer, NocPlace) only
+    the night queries; ``search``: how the database is searched (:mod:`nocvl.retrieval.index`)."""
 
-    database: Path
+    retriever: Component
+    db_retriever: Component | None
+    search: IndexConfig
+
+    @classmethod
+    def create(
+        cls, retrieval: ComponentConfig, db_retrieval: ComponentConfig | None, search: IndexConfig
+    ) -> Retrieval:
+        day = (
+            None
+            if db_retrieval is None
+            else Component("retrieval", db_retrieval, create("retrieval", db_retrieval))
+        )
+        return cls(Component("retrieval", retrieval, create("retrieval", retrieval)), day, search)
+
+    @property
+    def model(self) -> Any:
+        """The ``--retrieval`` model: a :class:`~nocvl.retrieval.base.GlobalRetriever`, or a
+        :class:`~nocvl.retrieval.base.PairsProvider` that needs no descriptors."""
+        return self.retriever.instance
+
+    @property
+    def describes_images(self) -> bool:
+        """Whether the model reads the images themselves (not ready pairs, descriptors or
+        stored local features): what query translation needs."""
+        return not isinstance(self.model, (PairsProvider, StoredFeaturesRetriever))
+
+
+@dataclass(frozen=True)
+class Descriptors(StepResult):
+    """Where each image's global descriptor is, and which model made it; ``path``: the
+    database's file."""
+
     queries: dict[str, Path]  # query name → the file holding its descriptor
     identities: dict[str, Any]  # {"retrieval": …, "db_retrieval": … or None}
     routes: dict[str, str] = field(default_factory=dict)  # PDC: query → model and why
-    computed: int = 0
-    total: int = 0
+
+    @property
+    def database(self) -> Path:
+        return self.path
 
     def files(self) -> dict[str, str]:
         """For the run's manifest: the database file and the (night) query file."""
@@ -148,8 +182,8 @@ def stored_features(
 
 
 def check_same_space(
-    retrieval: ComponentConfig,
-    db_retrieval: ComponentConfig,
+    retrieval: Component,
+    db_retrieval: Component,
     model: GlobalRetriever,
     db_model: GlobalRetriever,
 ) -> None:
@@ -163,28 +197,25 @@ def check_same_space(
 
 def global_descriptors(
     dataset: Dataset,
-    retrieval: ComponentConfig,
-    db_retrieval: ComponentConfig | None,
+    translated: TranslatedQueries | None,
+    retrieval: Retrieval,
     workspace: Workspace,
     executor: Executor | None = None,
-    retriever: Any = None,
-    translated: TranslatedQueries | None = None,
 ) -> Descriptors | None:
-    """Descriptors of the database and every query; None when the retriever gives pairs
+    """Step: descriptors of the database and every query; None when the retriever gives pairs
     directly (:class:`~nocvl.retrieval.base.PairsProvider`: a pairs file, ready descriptors).
-
-    ``retriever``: the driver's instance of ``retrieval`` when it has one already.
     ``translated``: the night queries' translations, described instead of the originals."""
-    model = retriever if retriever is not None else create("retrieval", retrieval)
+    model = retrieval.model
     if isinstance(model, PairsProvider):
         return None
-    db_model = model if db_retrieval is None else create("retrieval", db_retrieval)
-    if db_retrieval is not None:
-        check_same_space(retrieval, db_retrieval, model, db_model)
+    day = retrieval.db_retriever or retrieval.retriever
+    db_model = day.instance
+    if retrieval.db_retriever is not None:
+        check_same_space(retrieval.retriever, retrieval.db_retriever, model, db_model)
     database = list(dataset.database)
     queries = [q.name for q in dataset.queries]
-    models = {"night": model, "day": db_model}
-    configs = {"night": retrieval, "day": db_retrieval or retrieval}
+    components = {"night": retrieval.retriever, "day": day}
+    models = {which: component.instance for which, component in components.items()}
     features: dict[str, Path | None] = {"night": None, "day": None}
     for which in dict.fromkeys(("day", "night") if db_model is not model else ("day",)):
         if isinstance(models[which], StoredFeaturesRetriever):
@@ -192,37 +223,12 @@ def global_descriptors(
         models[which].prepare(dataset.image_root, database, workspace.root)
     if db_model is model:
         features["night"] = features["day"]
-    routes: dict[str, str] = {}
-    if db_retrieval is None:
-        route_of = {name: "day" for name in queries}
-    else:
-        from ..retrieval.pdc import route_queries
-
-        decisions = route_queries(dataset.queries, dataset.image_root)
-        route_of = {n: "night" if decisions[n].is_night else "day" for n in queries}
-        routes = {
-            n: (
-                f"night-model {retrieval.name}"
-                if route_of[n] == "night"
-                else f"day-model {db_retrieval.name}"
-            )
-            + f" ({decisions[n].source}: {decisions[n].detail})"
-            for n in queries
-        }
-        night = sum(r == "night" for r in route_of.values())
-        logger.info(
-            "partial divide-and-conquer: %d night queries → %s, %d day queries and %d database images → %s",
-            night,
-            retrieval.name,
-            len(queries) - night,
-            len(database),
-            db_retrieval.name,
-        )
+    route_of, routes = route(dataset, retrieval)
     paths = {which: workspace.global_descriptors(models[which].identity()) for which in models}
 
     def task(which: str, files: dict[str, Path]) -> DescribeTask:
         return DescribeTask(
-            Component("retrieval", configs[which], models[which]),
+            components[which],
             dataset.image_root,
             database,
             workspace.root,
@@ -256,17 +262,45 @@ def global_descriptors(
                 query_files.update(dict.fromkeys(names, path))
     identities = {
         "retrieval": model.identity(),
-        "db_retrieval": None if db_retrieval is None else db_model.identity(),
+        "db_retrieval": None if retrieval.db_retriever is None else db_model.identity(),
         **({"query_translation": translated.identity} if translated is not None else {}),
     }
     return Descriptors(
         paths["day"],
-        {n: query_files[n] for n in queries},
-        identities,
-        routes,
         computed,
         len(database) + len(queries),
+        queries={n: query_files[n] for n in queries},
+        identities=identities,
+        routes=routes,
     )
+
+
+def route(dataset: Dataset, retrieval: Retrieval) -> tuple[dict[str, str], dict[str, str]]:
+    """(query → "night" or "day": the model that describes it, query → that model and why).
+    Without ``--db-retrieval`` every query is "day": the one model describes it all."""
+    queries = [q.name for q in dataset.queries]
+    if retrieval.db_retriever is None:
+        return {name: "day" for name in queries}, {}
+    from ..retrieval.pdc import route_queries
+
+    night_model, day_model = retrieval.retriever.name, retrieval.db_retriever.name
+    decisions = route_queries(dataset.queries, dataset.image_root)
+    route_of = {n: "night" if decisions[n].is_night else "day" for n in queries}
+    routes = {
+        n: (f"night-model {night_model}" if route_of[n] == "night" else f"day-model {day_model}")
+        + f" ({decisions[n].source}: {decisions[n].detail})"
+        for n in queries
+    }
+    night = sum(r == "night" for r in route_of.values())
+    logger.info(
+        "partial divide-and-conquer: %d night queries → %s, %d day queries and %d database images → %s",
+        night,
+        night_model,
+        len(queries) - night,
+        len(dataset.database),
+        day_model,
+    )
+    return route_of, routes
 
 
 def names_by_file(queries: Sequence[str], files: dict[str, Path]) -> dict[Path, list[str]]:

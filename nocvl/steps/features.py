@@ -7,24 +7,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
-from ..executors import Executor, LocalExecutor
+from ..executors import Executor
 from ..features.base import LocalFeatureExtractor
 from ..images import chunks, iter_images
-from ..io.h5 import KEYPOINTS, ResumableH5Writer
-from .components import Component
+from ..io.h5 import KEYPOINTS
+from ..workspace import Workspace
+from .base import StepResult, fill_h5, not_stored
+from .components import Component, LocalMatching, batch_size_of
 
 IMAGES_PER_SHARD = 16
-
-
-@dataclass(frozen=True)
-class StepResult:
-    """What a step wrote and how much of it this call computed (0: all cached)."""
-
-    path: Path
-    computed: int
-    total: int
 
 
 @dataclass
@@ -57,17 +48,21 @@ def extract_features(
     batch_size: int = 1,
 ) -> StepResult:
     """Add to ``output`` the features of every image in ``names`` not yet in it."""
-    component = extractor if isinstance(extractor, Component) else Component("features", None, extractor)
-    with ResumableH5Writer(output, KEYPOINTS) as writer:
-        done = writer.done()
-        unique = list(dict.fromkeys(names))
-        todo = [name for name in unique if name not in done]
-        if todo:
-            shards = list(chunks(todo, IMAGES_PER_SHARD))
-            task = ExtractTask(component, Path(image_root), batch_size)
-            with tqdm(total=len(todo), desc="local features", unit="img", leave=False) as progress:
-                for results in (executor or LocalExecutor()).map(task, shards):
-                    for name, arrays in results:
-                        writer.add(name, arrays)
-                    progress.update(len(results))
-    return StepResult(Path(output), len(todo), len(unique))
+    unique, pending = not_stored(list(names))
+    task = ExtractTask(Component.of("features", extractor), Path(image_root), batch_size)
+    return fill_h5(
+        output, KEYPOINTS, unique, pending, task, IMAGES_PER_SHARD, executor, "local features", "img"
+    )
+
+
+def local_features(
+    names: Iterable[str],
+    image_root: Path,
+    local: LocalMatching,
+    workspace: Workspace,
+    executor: Executor | None = None,
+) -> StepResult:
+    """Step: the run's local features of ``names`` → the workspace's features file of its extractor."""
+    extractor = local.features
+    output = local.features_file(workspace)
+    return extract_features(extractor, image_root, names, output, executor, batch_size_of(extractor.instance))

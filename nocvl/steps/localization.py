@@ -26,6 +26,7 @@ from ..io.colmap import read_reconstruction
 from ..io.h5 import open_for_reading
 from ..io.text import content_lines, format_pose_line
 from ..localize import Localization, ReferenceIndex, localize_query
+from .base import StepResult
 
 QUERIES_PER_SHARD = 8
 logger = logging.getLogger(__name__)
@@ -71,19 +72,27 @@ class LocalizeTask:
         ]
 
 
+@dataclass(frozen=True)
+class Localizations(StepResult):
+    """The results files (in ``path``, the run folder) and each query's localization per N."""
+
+    by_top: dict[int, dict[str, Localization]]  # N → query name → its localization from the top-N
+
+
 def localize(
     dataset: Dataset,
     ranked: dict[str, list[str]],
-    reference_model: Path,
-    features: Path,
-    matches: Path,
-    top_n: Sequence[int],
+    model: StepResult,
+    features: StepResult,
+    matches: StepResult,
     config: LocalizationConfig,
+    top_n: Sequence[int],
     run_dir: Path,
     executor: Executor | None = None,
-) -> dict[int, dict[str, Localization]]:
-    """Every query localized from its top-N for each N; writes ``results_top<N>.txt``."""
-    task = LocalizeTask(reference_model, features, matches, tuple(top_n), config)
+) -> Localizations:
+    """Step: every query localized from its top-N for each N (through the reference ``model``);
+    writes ``results_top<N>.txt`` into ``run_dir``."""
+    task = LocalizeTask(model.path, features.path, matches.path, tuple(top_n), config)
     work = [(query, ranked.get(query.name, [])) for query in dataset.queries]
     results: dict[int, dict[str, Localization]] = {k: {} for k in top_n}
     with tqdm(
@@ -103,7 +112,7 @@ def localize(
         )
         write_text(run_dir / f"results_top{k}.txt", lines)
         warn_submission_problems(run_dir / f"results_top{k}.txt", dataset)
-    return results
+    return Localizations(run_dir, len(work), len(work), by_top=results)
 
 
 def warn_submission_problems(path: Path, dataset: Dataset) -> None:

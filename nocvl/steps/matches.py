@@ -9,11 +9,10 @@ from typing import Any
 
 import h5py
 import numpy as np
-from tqdm import tqdm
 
-from ..executors import Executor, LocalExecutor
+from ..executors import Executor
 from ..images import chunks
-from ..io.h5 import MATCHES, ResumableH5Writer, open_for_reading, pair_key
+from ..io.h5 import MATCHES, open_for_reading, pair_key
 from ..matching.base import (
     FeatureCache,
     Matcher,
@@ -21,8 +20,9 @@ from ..matching.base import (
     to_original_indices,
     unique_pairs,
 )
-from .components import Component
-from .features import StepResult
+from ..workspace import Workspace
+from .base import StepResult, fill_h5
+from .components import Component, LocalMatching
 
 PAIRS_PER_SHARD = 64
 PAIRS_PER_CALL = 16  # pairs handed to the matcher at once
@@ -87,19 +87,29 @@ def match_pairs(
     description: str = "matching",
 ) -> StepResult:
     """Match every pair not yet in ``output`` (either direction counts as the same pair)."""
-    component = matcher if isinstance(matcher, Component) else Component("matcher", None, matcher)
     unique = unique_pairs(pairs)
-    with ResumableH5Writer(output, MATCHES) as writer:
-        done = stored_pair_keys(writer.done())
+
+    def pending(done: set[str]) -> list[tuple[str, str]]:
+        stored = stored_pair_keys(done)
         todo = [
-            (a, b) for a, b in unique if frozenset((a.replace("/", "-"), b.replace("/", "-"))) not in done
+            (a, b) for a, b in unique if frozenset((a.replace("/", "-"), b.replace("/", "-"))) not in stored
         ]
-        if todo:
-            todo.sort()  # pairs sharing their first image meet in one shard: the cache hits
-            task = MatchTask(component, Path(features), subsets or {})
-            with tqdm(total=len(todo), desc=description, unit="pair", leave=False) as progress:
-                for results in (executor or LocalExecutor()).map(task, list(chunks(todo, PAIRS_PER_SHARD))):
-                    for key, arrays in results:
-                        writer.add(key, arrays)
-                    progress.update(len(results))
-    return StepResult(Path(output), len(todo), len(unique))
+        return sorted(todo)  # pairs sharing their first image meet in one shard: the cache hits
+
+    task = MatchTask(Component.of("matcher", matcher), Path(features), subsets or {})
+    return fill_h5(output, MATCHES, unique, pending, task, PAIRS_PER_SHARD, executor, description, "pair")
+
+
+def local_matches(
+    pairs: Iterable[tuple[str, str]],
+    features: StepResult,
+    local: LocalMatching,
+    workspace: Workspace,
+    executor: Executor | None,
+    description: str,
+    subsets: Mapping[str, np.ndarray] | None = None,
+) -> StepResult:
+    """Step: the run's matches of ``pairs`` → the workspace's matches file of its features and
+    matcher (one file for the database, re-ranking and query pairs: nothing is matched twice)."""
+    output = local.matches_file(workspace)
+    return match_pairs(local.matcher, features.path, pairs, output, executor, subsets, description)

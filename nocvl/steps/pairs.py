@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 from ..datasets.base import Dataset
 from ..retrieval.base import CustomRanking, PairsProvider
-from ..retrieval.index import IndexConfig
 from ..retrieval.search import read_descriptors, retrieval_pairs
-from .descriptors import Descriptors, names_by_file
+from .descriptors import Descriptors, Retrieval, names_by_file
 
 
 @dataclass(frozen=True)
@@ -25,15 +23,13 @@ class RankedPairs:
 
 
 def rank_database(
-    dataset: Dataset,
-    num_pairs: int,
-    descriptors: Descriptors | None,
-    provider: Any = None,
-    search: IndexConfig = IndexConfig(),
+    dataset: Dataset, descriptors: Descriptors | None, retrieval: Retrieval, num_pairs: int
 ) -> RankedPairs:
-    """The ``num_pairs`` best database images per query, queries in the dataset's order:
+    """Step: the ``num_pairs`` best database images per query, queries in the dataset's order:
     from the descriptors (by inner product, or by the retriever's own :class:`CustomRanking`),
-    or straight from a :class:`PairsProvider`."""
+    or straight from a :class:`PairsProvider`. In memory: the pairs file is written once the
+    order is final (after re-ranking)."""
+    provider, search = retrieval.model, retrieval.search
     queries = [q.name for q in dataset.queries]
     database = list(dataset.database)
     if descriptors is None:

@@ -10,13 +10,12 @@ matcher and images).
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from ..config import ComponentConfig, canonical
 from ..datasets.base import Dataset
-from ..errors import NocvlError
+from ..errors import InputFileError, NocvlError, UnknownNameError
 from ..executors import Executor
 from ..io.atomic import scratch_dir
 from ..io.colmap import model_image_names, read_reconstruction, write_model
@@ -38,46 +37,43 @@ from ..sfm.triangulate import (
     triangulate_reference,
 )
 from ..workspace import Workspace
-from .components import Component
+from .base import StepResult
+from .components import Component, LocalMatching, create, registry
 from .descriptors import DescribeTask, extract_global_descriptors
-from .features import StepResult, extract_features
-from .matches import match_pairs
+from .features import extract_features, local_features
+from .matches import local_matches, match_pairs
 
 logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class Reference:
-    """Where the re-triangulated model goes, and the database pairs to triangulate it from
-    (None: the model is cached)."""
+class DatabasePairs(StepResult):
+    """Where the re-triangulated model goes (``path``), and the database pairs to triangulate
+    it from (None: the model is cached)."""
 
-    model: Path
     pairs: tuple[tuple[str, str], ...] | None
 
-    @property
-    def computed(self) -> int:
-        return 0 if self.pairs is None else len(self.pairs)
 
-    @property
-    def total(self) -> int:
-        return self.computed
+@dataclass(frozen=True)
+class BuiltModel(StepResult):
+    """An images-only scene's model (``path``) and the dataset that uses it."""
+
+    dataset: Dataset  # reference_model set, database cut to the images the model registered
 
 
 def shipped_model(dataset: Dataset, executor: Executor | None = None) -> StepResult | None:
-    """Build the model a generated dataset ships (``metadata["shipped_model"]``: SIFT +
-    mutual NN over the generator's overlapping pairs, triangulated at the known poses) the
-    first time, into ``dataset.reference_model`` in the dataset's own folder. None for a
+    """Step: build the model a generated dataset ships (:class:`~nocvl.datasets.base.ShippedModel`:
+    SIFT + mutual NN over the generator's overlapping pairs, triangulated at the known poses)
+    the first time, into ``dataset.reference_model`` in the dataset's own folder. None for a
     dataset that ships its model ready."""
-    recipe = dataset.metadata.get("shipped_model")
+    recipe = dataset.shipped_model
     output = Path(dataset.reference_model)
     if recipe is None:
         return None
     if cached_model_usable(output):
         return StepResult(output, 0, 1)
-    assert isinstance(recipe, Mapping), "the synthetic city's recipe: {'poses': folder, 'pairs': file}"
-
-    poses = read_reconstruction(recipe["poses"])
-    pairs = read_pairs(recipe["pairs"])
+    poses = read_reconstruction(recipe.poses)
+    pairs = read_pairs(recipe.pairs)
     listed = {name for pair in pairs for name in pair}
     pairs += pose_pairs(poses, 5, only={image.name for image in poses.images.values()} - listed)
     names = sorted(image.name for image in poses.images.values())
@@ -90,39 +86,50 @@ def shipped_model(dataset: Dataset, executor: Executor | None = None) -> StepRes
     return StepResult(output, 1, 1)
 
 
+def check_model_to_build(dataset: Dataset) -> None:
+    """The retriever a scene file names for its reconstruction pairs must be a registered one:
+    a file is data, it never makes nocvl import code (a ``module:attribute`` retriever is
+    taken from the command line only)."""
+    to_build = dataset.model_to_build
+    if to_build is None or to_build.config.pairs != "retrieval":
+        return
+    try:
+        registry("retrieval").target(to_build.config.retrieval)
+    except UnknownNameError as error:
+        raise InputFileError(
+            to_build.described_in,
+            None,
+            f"[reconstruction] retrieval '{error.name}' is not a registered retriever",
+            f"use one of {', '.join(error.valid)} (a module:attribute retriever is taken only from the command line)",
+        ) from None
+
+
 def reconstructed_model(
-    dataset: Dataset,
-    extractor: Component,
-    matcher: Component,
-    identities: tuple[dict, dict],
-    workspace: Workspace,
-    executor: Executor | None = None,
-) -> Dataset:
-    """``dataset`` itself when it has a model; else a copy whose model is reconstructed from
-    its database images (``metadata["reconstruction"]``) and whose database is the images
-    that model registered."""
-    options = dataset.metadata.get("reconstruction")
-    if options is None:
-        return dataset
-    assert isinstance(options, Mapping), "an images-only scene's [reconstruction] table (colmap_scene)"
-    config = ReconstructionConfig(**options)
+    dataset: Dataset, local: LocalMatching, workspace: Workspace, executor: Executor | None = None
+) -> BuiltModel | None:
+    """Step: an images-only scene's model (:class:`~nocvl.datasets.base.ModelToBuild`),
+    reconstructed from its database images with the run's features and matcher; None for a
+    dataset that has a model."""
+    if dataset.model_to_build is None:
+        return None
+    check_model_to_build(dataset)
+    config = dataset.model_to_build.config
     names = sorted(dataset.database)
-    output = workspace.reconstruction([*identities, names, asdict(config)])
-    if not cached_model_usable(output):
+    output = workspace.reconstruction([*local.identities, names, asdict(config)])
+    computed = 0 if cached_model_usable(output) else 1
+    if computed:
         if len(names) < config.min_model_size:
             raise NocvlError(
                 f"{len(names)} database images under {dataset.image_root} are too few to "
                 f"reconstruct (at least {config.min_model_size}). Fix: add mapping images"
             )
-        features = workspace.features(identities[0])
-        extract_features(extractor, dataset.image_root, names, features, executor)
+        features = local_features(names, dataset.image_root, local, workspace, executor).path
         pairs = (
             exhaustive_pairs(names)
             if config.pairs == "exhaustive"
             else similar_image_pairs(dataset.image_root, names, workspace, config, executor)
         )
-        matches = workspace.matches(*identities)
-        match_pairs(matcher, features, pairs, matches, executor)
+        matches = match_pairs(local.matcher, features, pairs, local.matches_file(workspace), executor).path
         with scratch_dir(workspace.scratch, "nocvl-reconstruct-") as scratch:
             write_database(
                 scratch / "database.db",
@@ -144,11 +151,9 @@ def reconstructed_model(
             model.num_points3D(),
             output,
         )
-    metadata = {k: v for k, v in dataset.metadata.items() if k != "reconstruction"}
     registered = tuple(model_image_names(output))  # images mapping left out cannot be matched to 3-D
-    return replace(
-        dataset, reference_model=output, database=registered, metadata={**metadata, "reconstructed": options}
-    )
+    built = replace(dataset, reference_model=output, database=registered, model_to_build=None)
+    return BuiltModel(output, computed, 1, dataset=built)
 
 
 def similar_image_pairs(
@@ -160,10 +165,8 @@ def similar_image_pairs(
 ) -> list[tuple[str, str]]:
     """Each image with its ``num_pairs`` nearest other images by global descriptor, each
     unordered pair once: COLMAP's database holds one match list per image pair."""
-    from .components import create
-
     retrieval = ComponentConfig(config.retrieval)
-    retriever = create("retrieval", retrieval)
+    retriever = create("retrieval", retrieval, user_supplied=False)  # a name from a scene file
     retriever.prepare(image_root, names, workspace.root)
     path = workspace.global_descriptors(retriever.identity())
     task = DescribeTask(Component("retrieval", retrieval, retriever), image_root, names, workspace.root)
@@ -172,38 +175,52 @@ def similar_image_pairs(
 
 
 def database_pairs(
-    dataset: Dataset, identities: tuple[dict, dict], num_pairs: int, workspace: Workspace
-) -> Reference:
-    """Each database image with its ``num_pairs`` covisible images in the dataset's model
+    dataset: Dataset, local: LocalMatching, num_pairs: int, workspace: Workspace
+) -> DatabasePairs:
+    """Step: each database image with its ``num_pairs`` covisible images in the dataset's model
     (hloc's ``pairs_from_covisibility``), completed from the poses; none when the
     re-triangulated model is cached. The model is read for the pairs and dropped, so the
     matching that follows holds no model in memory."""
     recipe = ["covisibility+poses", num_pairs, canonical(TriangulationConfig()), str(dataset.reference_model)]
-    output = workspace.reference_model(*identities, recipe)
+    output = workspace.reference_model(*local.identities, recipe)
     if cached_model_usable(output):
-        return Reference(output, None)
+        return DatabasePairs(output, 0, 0, pairs=None)
+    pairs = tuple(reference_pairs(read_reconstruction(dataset.reference_model), num_pairs))
+    return DatabasePairs(output, len(pairs), len(pairs), pairs=pairs)
 
-    model = read_reconstruction(dataset.reference_model)
-    return Reference(output, tuple(reference_pairs(model, num_pairs)))
+
+def database_matches(
+    reference: DatabasePairs,
+    features: StepResult,
+    local: LocalMatching,
+    workspace: Workspace,
+    executor: Executor | None = None,
+) -> StepResult | None:
+    """Step: the matches of the database pairs; None when the re-triangulated model is cached."""
+    if reference.pairs is None:
+        return None
+    return local_matches(reference.pairs, features, local, workspace, executor, "database matches")
 
 
 def retriangulated_model(
-    dataset: Dataset, features: Path, matches: Path, reference: Reference, workspace: Workspace
+    dataset: Dataset,
+    reference: DatabasePairs,
+    features: StepResult,
+    local: LocalMatching,
+    workspace: Workspace,
 ) -> StepResult:
-    """The dataset's model with new 3-D points triangulated from the matches of
-    ``reference.pairs`` at the known poses, written to ``reference.model``."""
+    """Step: the dataset's model with new 3-D points triangulated from the matches of
+    ``reference.pairs`` at the known poses, written to ``reference.path``."""
     if reference.pairs is None:
-        return StepResult(reference.model, 0, 1)
-
-    original = read_reconstruction(dataset.reference_model)
+        return StepResult(reference.path, 0, 1)
     model = triangulate_reference(
-        original,
+        read_reconstruction(dataset.reference_model),
         dataset.image_root,
-        features,
-        matches,
+        features.path,
+        local.matches_file(workspace),
         reference.pairs,
-        reference.model,
+        reference.path,
         scratch=workspace.scratch,
     )
     logger.info("reference model: %d points", model.num_points3D())
-    return StepResult(reference.model, 1, 1)
+    return StepResult(reference.path, 1, 1)

@@ -9,28 +9,37 @@ twice.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..executors import Executor
 from ..retrieval.rerank import rerank, shortlist_pairs, verified_inliers
-from .components import Component
-from .features import StepResult
-from .matches import match_pairs
+from ..workspace import Workspace
+from .base import StepResult
+from .components import LocalMatching
+from .matches import local_matches
+
+
+@dataclass(frozen=True)
+class Reranked(StepResult):
+    """The matches of the shortlists (``path``) and the order they gave."""
+
+    ranked: dict[str, list[str]]  # query → database images, best first
 
 
 def geometric_rerank(
     ranked: Mapping[str, list[str]],
+    features: StepResult,
     n: int,
-    matcher: Component,
-    features: Path,
-    matches: Path,
+    local: LocalMatching,
+    workspace: Workspace,
     executor: Executor | None = None,
     subsets: Mapping[str, np.ndarray] | None = None,
-) -> tuple[dict[str, list[str]], StepResult]:
-    """(re-ranked query → database images, the matching step's result)."""
+) -> Reranked:
+    """Step: each query's top-``n`` matched and re-ordered by its verified matches."""
     shortlist = shortlist_pairs(ranked, n)
-    matched = match_pairs(matcher, features, shortlist, matches, executor, subsets, "re-ranking matches")
-    counts = verified_inliers(features, matched.path, shortlist)
-    return rerank(ranked, n, lambda query, db: counts[query, db]), matched
+    matched = local_matches(shortlist, features, local, workspace, executor, "re-ranking matches", subsets)
+    counts = verified_inliers(features.path, matched.path, shortlist)
+    reordered = rerank(ranked, n, lambda query, db: counts[query, db])
+    return Reranked(matched.path, matched.computed, matched.total, ranked=reordered)

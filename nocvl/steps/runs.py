@@ -13,7 +13,7 @@ import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, TypeVar
 
 from ..config import stable_hash
 from ..errors import ConfigError
@@ -21,6 +21,7 @@ from ..executors import ExecutorConfig
 from ..io.atomic import write_json
 from ..io.paths import safe_component
 from ..retrieval.index import IndexConfig
+from .base import StepResult
 from .cost import Ledger, Mark, device, load_average, step_cost
 
 logger = logging.getLogger("nocvl.pipeline")
@@ -40,21 +41,7 @@ def index_config(options: dict[str, Any]) -> IndexConfig:
         raise ConfigError(f"--search-opt: {error}") from None
 
 
-class Computed(Protocol):
-    @property
-    def computed(self) -> int: ...
-
-    @property
-    def total(self) -> int: ...
-
-
-def output_of(result: Any) -> Path | None:
-    """The cache file (or folder) a step's result names: what its ledger entry is kept under."""
-    for attribute in ("path", "database", "model"):
-        value = getattr(result, attribute, None)
-        if isinstance(value, Path):
-            return value
-    return None
+Result = TypeVar("Result", bound=StepResult | None)
 
 
 @dataclass
@@ -62,9 +49,11 @@ class StepLog:
     """One line per step, "cached" or "computed N of M", logged as it is added, and each
     step's cost: the wall and CPU seconds since the previous line (work between two lines
     that has no line of its own, such as the database search, counts to the next step).
-    ``ledger``: the workspace's ``costs.json``, where a cached step finds its original cost."""
+    ``ledger``: the workspace's ``costs.json``, where a cached step finds its original cost;
+    it keeps the costs of cache files, so outputs in ``run_dir`` (the run's own) are not in it."""
 
     ledger_path: Path | None = None
+    run_dir: Path | None = None
     lines: list[str] = field(default_factory=list)
     costs: list[dict[str, Any]] = field(default_factory=list)
 
@@ -73,10 +62,12 @@ class StepLog:
         self.load_start = load_average()
         self.mark = Mark.now()
 
-    def add(self, name: str, result: Computed | None) -> None:
-        """Nothing for a step that did not run (``None``)."""
+    def add(self, name: str, result: Result) -> Result:
+        """Log a step's result and hand it back; nothing for a step that did not run (``None``)."""
         if result is not None:
-            self.record(name, result.computed, result.total, output_of(result))
+            own = self.run_dir is not None and result.path.is_relative_to(self.run_dir)
+            self.record(name, result.computed, result.total, None if own else result.path)
+        return result
 
     def record(self, name: str, computed: int, total: int, output: Path | None = None) -> None:
         release_free_memory()  # first, so that the line marks where the next step's memory starts

@@ -37,8 +37,8 @@ from ..datasets.colmap_scene import list_images
 from ..errors import ConfigError, MissingFileError, NocvlError
 from ..images import chunks, iter_images
 from ..io.atomic import atomic_path, write_json
-from ..retrieval.base import PairsProvider, StoredFeaturesRetriever
 from ..workspace import Workspace
+from .base import StepResult
 
 logger = logging.getLogger(__name__)
 
@@ -116,28 +116,21 @@ def translate_folder(
     return len(todo)
 
 
-@dataclass
-class TranslatedQueries:
-    """Where each night query's translation is, and which translator made it."""
+@dataclass(frozen=True)
+class TranslatedQueries(StepResult):
+    """Where each night query's translation is (``path``: their folder), and which translator
+    made it."""
 
-    folder: Path
     files: dict[str, Path]  # night query name → its translation (absolute)
     identity: dict[str, Any]  # the translator's
-    computed: int = 0
-    total: int = 0
 
 
 def translate_queries(
-    dataset: Dataset, translator: Translator | None, workspace: Workspace, retriever: Any
+    dataset: Dataset, translator: Translator | None, workspace: Workspace
 ) -> TranslatedQueries | None:
-    """Translate the night queries not yet in the cache; None without a translator."""
+    """Step: translate the night queries not yet in the cache; None without a translator."""
     if translator is None:
         return None
-    if isinstance(retriever, (PairsProvider, StoredFeaturesRetriever)):
-        raise ConfigError(
-            f"--query-translation needs a retriever that describes images; {type(retriever).__name__} "
-            "reads ready pairs, descriptors or stored local features: pick e.g. --retrieval eigenplaces"
-        )
     from ..retrieval.pdc import route_queries
 
     routes = route_queries(dataset.queries, dataset.image_root)
@@ -157,4 +150,4 @@ def translate_queries(
         len(dataset.queries) - len(night),
     )
     files = {name: (folder / f"{name}{SUFFIX}").resolve() for name in night}
-    return TranslatedQueries(folder, files, identity, computed, len(night))
+    return TranslatedQueries(folder, computed, len(night), files=files, identity=identity)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from ...errors import ConfigError, MissingFileError
-from ..base import Dataset, checked_options
+from ..base import Dataset, ShippedModel, checked_options
 
 VERSION = 4  # bump whenever the generator's output changes
 
@@ -46,8 +46,8 @@ class SyntheticSpec:
         queries: int | None = None,
     ) -> Dataset:
         """Generate the city (once per scale and seed) and read it. Its SIFT reference model
-        is described by ``metadata["shipped_model"]`` and built by the reference-model step
-        the first time (:func:`nocvl.steps.reference.shipped_model`)."""
+        is described by ``shipped_model`` and built by the reference-model step the first
+        time (:func:`nocvl.steps.reference.shipped_model`)."""
         from ..aachen_layout import load_aachen_layout
         from .generate import generate
 
@@ -70,7 +70,6 @@ class SyntheticSpec:
                 models / "poses",
                 f"the generated folder is incomplete: delete {root} and it is generated again",
             )
-        recipe = {"poses": str(models / "poses"), "pairs": str(models / "db_pairs.txt")}
         dataset = load_aachen_layout(
             root,
             self.name,
@@ -80,12 +79,12 @@ class SyntheticSpec:
                 "scale": float(scale),
                 "seed": int(seed),
                 "version": VERSION,
-                "shipped_model": recipe,
                 **({"size": str(size).lower()} if size is not None else {}),
                 **({"queries": int(queries)} if queries is not None else {}),
             },
         )
-        return replace(dataset, reference_model=models / "synthetic")
+        shipped = ShippedModel(poses=models / "poses", pairs=models / "db_pairs.txt")
+        return replace(dataset, reference_model=models / "synthetic", shipped_model=shipped)
 
     def load_vpr(self, data_root: Path, **options: object) -> Dataset:
         """The city as a place-recognition set (``nocvl vpr``, recall tables): every image's

@@ -1,0 +1,151 @@
+"""What every run shares, so that ``nocvl run`` and ``nocvl vpr`` (and ``nocvl paper``, which
+runs them) are only their steps: the components built and checked before any dataset is
+loaded (:func:`create_components`), and the run context (:func:`open_run`) that owns the
+bookkeeping — the run folder and its record, the output lock, the workspace, the executor,
+the step log and what metrics.json records of them.
+
+    components = create_components(config, local_features=True)
+    with open_run(config, dataset, executor) as run:
+        descriptors = run.log("global descriptors", global_descriptors(…, run.workspace, run.executor))
+        …
+        return run.result(metrics)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from .config import ComponentConfig, canonical, stable_hash
+from .datasets.base import Dataset
+from .errors import ConfigError
+from .executors import Executor, ExecutorConfig, open_executor
+from .images import check_images
+from .io.atomic import clean_scratch, write_json
+from .io.lock import output_lock
+from .io.text import write_pairs
+from .steps.components import LocalMatching
+from .steps.descriptors import Retrieval
+from .steps.runs import Result, RunResult, StepLog, cached_metrics, index_config, prepare_run_dir, run_folder
+from .steps.translation import Translator
+from .training.translate import query_translator
+from .workspace import Workspace
+
+
+class RunSettings(Protocol):
+    """What the driver reads of a run's configuration (:class:`~nocvl.config.RunConfig` and
+    :class:`~nocvl.vpr.VprConfig` both have it)."""
+
+    @property
+    def retrieval(self) -> ComponentConfig: ...
+    @property
+    def db_retrieval(self) -> ComponentConfig | None: ...
+    @property
+    def features(self) -> ComponentConfig: ...
+    @property
+    def matcher(self) -> ComponentConfig: ...
+    @property
+    def query_translation(self) -> ComponentConfig | None: ...
+    @property
+    def search(self) -> dict[str, Any]: ...
+    @property
+    def output_root(self) -> Path: ...
+    @property
+    def run_name(self) -> str | None: ...
+    @property
+    def overwrite(self) -> bool: ...
+
+    def default_run_name(self) -> str: ...
+
+
+@dataclass(frozen=True)
+class Components:
+    """Every component a run names, built once in the driver (workers rebuild theirs from the
+    configurations the Components carry)."""
+
+    retrieval: Retrieval
+    local: LocalMatching | None  # local features + matcher: None for a VPR run without re-ranking
+    translator: Translator | None  # --query-translation
+
+
+def create_components(config: RunSettings, local_features: bool) -> Components:
+    """Build the run's components and check that they fit together — the matcher's weights the
+    features, query translation a retriever that reads images — before any dataset is
+    generated or loaded: a wrong name, option or combination is one error, no work lost."""
+    local = LocalMatching.create(config.features, config.matcher) if local_features else None
+    retrieval = Retrieval.create(config.retrieval, config.db_retrieval, index_config(config.search))
+    translator = query_translator(config.query_translation)
+    if translator is not None and not retrieval.describes_images:
+        raise ConfigError(
+            f"--query-translation needs a retriever that describes images; {type(retrieval.model).__name__} "
+            "reads ready pairs, descriptors or stored local features: pick e.g. --retrieval eigenplaces"
+        )
+    return Components(retrieval, local, translator)
+
+
+@dataclass
+class Run:
+    """One run in progress: where it writes, what it has recorded, how each step went."""
+
+    dataset: Dataset
+    run_dir: Path
+    workspace: Workspace
+    executor: Executor
+    executor_config: ExecutorConfig
+    record: dict[str, Any]  # config.json's content; metrics.json adds components, run key, cost
+    steps: StepLog
+
+    def log(self, name: str, result: Result) -> Result:
+        """Log a step's line and cost (nothing for ``None``: a step with nothing to do) and
+        hand its result on."""
+        return self.steps.add(name, result)
+
+    def write_pairs(self, name: str, ranked: dict[str, list[str]], *also: Path) -> list[tuple[str, str]]:
+        """The retrieval pairs (hloc's ``pairs-query-*.txt``), into the run folder and ``also``."""
+        pairs = [(query, db) for query, dbs in ranked.items() for db in dbs]
+        for folder in (self.run_dir, *also):
+            write_pairs(folder / name, pairs)
+        return pairs
+
+    def cached_metrics(self, manifest: dict[str, Any], pairs: list[tuple[str, str]]) -> dict[str, Any] | None:
+        """Write manifest.json (the files the run used) and return the metrics of an identical
+        earlier run in this folder, if any. Cached inputs are immutable under their
+        configuration-hash names, so the record, the manifest and the pairs decide."""
+        write_json(self.run_dir / "manifest.json", manifest)
+        self.record["run_key"] = stable_hash([self.record, manifest, pairs])
+        return cached_metrics(self.run_dir, self.record["run_key"])
+
+    def metrics_record(self) -> dict[str, Any]:
+        """What metrics.json records beside the metrics: the configuration, the components'
+        identities, where the work ran, the run key and every step's cost."""
+        record = {k: v for k, v in self.record.items() if k != "run_key"}
+        record["executor"] = self.executor_config.record()
+        if "run_key" in self.record:
+            record["run_key"] = self.record["run_key"]
+        num_database, num_queries = len(self.dataset.database), len(self.dataset.queries)
+        return {**record, "cost": self.steps.cost(self.executor_config, num_database, num_queries)}
+
+    def result(self, metrics: dict[str, Any]) -> RunResult:
+        return RunResult(self.run_dir, metrics, self.steps.lines)
+
+
+@contextmanager
+def open_run(
+    config: RunSettings, dataset: Dataset, executor: ExecutorConfig, dataset_root: Path
+) -> Iterator[Run]:
+    """Check the dataset's images, lock the output root against a second run, prepare the run
+    folder (refusing one that holds another configuration), clean the workspace's scratch and
+    open the executor. ``dataset_root``: recorded as where the dataset was read from."""
+    check_images(dataset.image_root, dataset.image_names)
+    run_dir = run_folder(config.output_root, dataset.name, config.run_name or config.default_run_name())
+    with output_lock(config.output_root):
+        workspace = Workspace.for_images(dataset.image_root, config.output_root)
+        clean_scratch(workspace.scratch)
+        record = {"config": canonical(config), "dataset_root": str(dataset_root)}
+        prepare_run_dir(run_dir, record, executor, config.overwrite)
+        steps = StepLog(workspace.root / "costs.json", run_dir)
+        with open_executor(executor) as pool:
+            yield Run(dataset, run_dir, workspace, pool, executor, record, steps)
