@@ -50,7 +50,7 @@ def run(config: RunConfig, executor: ExecutorConfig = ExecutorConfig()) -> RunRe
     with open_run(config, dataset, executor, dataset.image_root.parent) as run:
         ws, pool, log = run.workspace, run.executor, run.log
         log("shipped model", shipped_model(dataset, pool))
-        if built := log("reconstruction", reconstructed_model(dataset, local, ws, pool)):
+        if built := log("reconstructed model", reconstructed_model(dataset, local, ws, pool)):
             dataset = run.dataset = built.dataset
         translated = log("query translation", translate_queries(dataset, parts.translator, ws))
         descriptors = log("global descriptors", global_descriptors(dataset, translated, retrieval, ws, pool))

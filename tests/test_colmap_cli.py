@@ -102,6 +102,7 @@ def test_images_only_scene_is_reconstructed_and_the_night_photo_localized(sacre_
     outputs, ((table, log), _) = sacre_coeur_runs
     folder = outputs / "sacre_coeur" / RUN
     assert "reconstruction: 10 of 10 images registered" in log
+    assert "reconstructed model: computed 1 of 1" in log.splitlines()  # a step like the others
     assert "no ground truth for sacre_coeur" in table and "results_top1.txt, results_top10.txt" in table
     assert "queries" not in table  # no table header without rows
     manifest = json.loads((folder / "manifest.json").read_text())
@@ -126,6 +127,13 @@ def test_a_second_run_on_the_scene_recomputes_nothing(sacre_coeur_runs) -> None:
     outputs, ((first_table, _), (second_table, second_log)) = sacre_coeur_runs
     lines = second_log.splitlines()
     assert not [line for line in lines if line.startswith("reconstruction:") or ": computed" in line]
-    for step in ("global descriptors", "local features", "reference model", "query matches", "localization"):
+    for step in (
+        "reconstructed model",
+        "global descriptors",
+        "local features",
+        "reference model",
+        "query matches",
+        "localization",
+    ):
         assert f"{step}: cached" in lines, second_log[-2000:]
     assert second_table == first_table

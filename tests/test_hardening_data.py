@@ -190,7 +190,11 @@ def test_a_scene_file_cannot_name_code_to_import(tmp_path: Path) -> None:
     sys.modules.pop("this", None)
     dataset = load_colmap_scene(str(toml), tmp_path)  # read as data: nothing imported yet
     with pytest.raises(InputFileError) as error:  # the reconstruction step refuses it before any work
-        reconstructed_model(dataset, LocalMatching.create(ComponentConfig("sift"), ComponentConfig("mnn")), Workspace(tmp_path / "ws"))
+        reconstructed_model(
+            dataset,
+            LocalMatching.create(ComponentConfig("sift"), ComponentConfig("mnn")),
+            Workspace(tmp_path / "ws"),
+        )
     assert str(error.value).startswith(f"{toml}: [reconstruction] retrieval 'this:s' is not a registered")
     assert "vlad" in str(error.value) and "this" not in sys.modules
     assert not (tmp_path / "ws").exists()

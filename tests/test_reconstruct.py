@@ -87,7 +87,12 @@ def test_a_scene_with_a_model_is_left_alone(tmp_path: Path) -> None:
     scene, _ = scene_folder(tmp_path)
     dataset = load_colmap_scene(str(scene), tmp_path)
     assert dataset.model_to_build is None
-    assert reconstructed_model(dataset, components(SiftExtractor(), MutualNNMatcher()), Workspace(tmp_path / "ws")) is None
+    assert (
+        reconstructed_model(
+            dataset, components(SiftExtractor(), MutualNNMatcher()), Workspace(tmp_path / "ws")
+        )
+        is None
+    )
 
 
 @pytest.mark.slow
@@ -107,13 +112,13 @@ def test_sacre_coeur_images_only_to_night_localization(shared_data: Path, tmp_pa
     assert built.model_to_build is None and len(logs) == 1
     stamp = (built.reference_model / "points3D.bin").stat().st_mtime_ns
     again = reconstructed_model(dataset, components(extractor, matcher), workspace)
-    assert again is not None and again.computed == 0 and again.dataset.reference_model == built.reference_model
+    assert (
+        again is not None and again.computed == 0 and again.dataset.reference_model == built.reference_model
+    )
     assert (built.reference_model / "points3D.bin").stat().st_mtime_ns == stamp
     # seeded: the same model again from scratch (a fresh cache)
     rebuilt = pycolmap.Reconstruction(
-        str(
-            reconstructed_model(dataset, components(extractor, matcher), Workspace(tmp_path / "ws2")).path
-        )
+        str(reconstructed_model(dataset, components(extractor, matcher), Workspace(tmp_path / "ws2")).path)
     )
     assert rebuilt.num_points3D() == model.num_points3D()
     features, matches = workspace.features(extractor.identity()), tmp_path / "query-matches.h5"

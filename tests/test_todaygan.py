@@ -372,7 +372,11 @@ def test_an_interrupted_translation_keeps_finished_images(tmp_path: Path, monkey
     again = translation.translate_queries(
         dataset, TodayGanTranslator(tmp_path / "ckpt", {"load_size": 16}), workspace
     )
-    assert again is not None and (again.computed, again.total) == (1, 2) and all(path.is_file() for path in again.files.values())
+    assert (
+        again is not None
+        and (again.computed, again.total) == (1, 2)
+        and all(path.is_file() for path in again.files.values())
+    )
 
 
 def test_a_cut_generator_is_a_query_translator_too(tmp_path: Path) -> None:

@@ -34,13 +34,13 @@ def registry(kind: str) -> Registry[Callable[..., Any]]:
     raise ValueError(f"no registry of kind {kind!r}")
 
 
-def create(kind: str, component: ComponentConfig, user_supplied: bool = True) -> Any:
+def create(kind: str, component: ComponentConfig) -> Any:
     """The component a user named (a registered name, an entry point, or — typed on the
     command line or in code — ``package.module:factory``), built with its options; options
-    the factory does not take are one error that lists the ones it does. A name read from a
-    data file is built with ``user_supplied=False``: registered names only."""
+    the factory does not take are one error that lists the ones it does. Names read from
+    data files are checked against the registered ones where they are read."""
     reg = registry(kind)
-    factory = reg.load(component.name, user_supplied=user_supplied)
+    factory = reg.load(component.name, user_supplied=True)
     try:
         signature = inspect.signature(factory)
     except (TypeError, ValueError):  # a builtin or C extension: let the call decide

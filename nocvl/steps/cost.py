@@ -121,7 +121,7 @@ class Mark:
 # The unit of one item of each step, for the per-item rates.
 ITEMS = {
     "shipped model": "model",
-    "reconstruction": "model",
+    "reconstructed model": "model",
     "query translation": "image",
     "global descriptors": "image",
     "local features": "image",

@@ -166,7 +166,7 @@ def similar_image_pairs(
     """Each image with its ``num_pairs`` nearest other images by global descriptor, each
     unordered pair once: COLMAP's database holds one match list per image pair."""
     retrieval = ComponentConfig(config.retrieval)
-    retriever = create("retrieval", retrieval, user_supplied=False)  # a name from a scene file
+    retriever = create("retrieval", retrieval)  # a scene file's name was checked: check_model_to_build
     retriever.prepare(image_root, names, workspace.root)
     path = workspace.global_descriptors(retriever.identity())
     task = DescribeTask(Component("retrieval", retrieval, retriever), image_root, names, workspace.root)
