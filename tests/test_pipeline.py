@@ -8,9 +8,9 @@ import sys
 import pytest
 
 from nocvl.config import RunConfig
+from nocvl.datasets import load_dataset
 from nocvl.features.sift import SiftExtractor
 from nocvl.io.h5 import KEYPOINTS, stored_keys
-from nocvl.datasets import load_dataset
 from nocvl.pipeline import run
 from nocvl.steps.features import IMAGES_PER_SHARD, extract_features
 from nocvl.steps.metrics import format_table
