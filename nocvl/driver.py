@@ -103,12 +103,15 @@ class Run:
         hand its result on."""
         return self.steps.add(name, result)
 
-    def write_pairs(self, name: str, ranked: dict[str, list[str]], *also: Path) -> list[tuple[str, str]]:
-        """The retrieval pairs (hloc's ``pairs-query-*.txt``), into the run folder and ``also``."""
+    def write_pairs(
+        self, name: str, ranked: dict[str, list[str]], *also: Path
+    ) -> tuple[Path, list[tuple[str, str]]]:
+        """The retrieval pairs (hloc's ``pairs-query-*.txt``) into the run folder and the
+        folders ``also``: (the run folder's file, the pairs)."""
         pairs = [(query, db) for query, dbs in ranked.items() for db in dbs]
         for folder in (self.run_dir, *also):
             write_pairs(folder / name, pairs)
-        return pairs
+        return self.run_dir / name, pairs
 
     def cached_metrics(self, manifest: dict[str, Any], pairs: list[tuple[str, str]]) -> dict[str, Any] | None:
         """Write manifest.json (the files the run used) and return the metrics of an identical

@@ -18,11 +18,13 @@ from typing import Any
 
 from .config import RunConfig
 from .datasets import load_dataset
+from .datasets.base import Dataset
 from .driver import create_components, open_run
 from .executors import ExecutorConfig
 from .io.colmap import read_reconstruction
 from .steps.base import StepResult
-from .steps.descriptors import global_descriptors
+from .steps.components import LocalMatching
+from .steps.descriptors import Descriptors, Retrieval, global_descriptors
 from .steps.features import local_features
 from .steps.localization import localize
 from .steps.matches import local_matches
@@ -55,9 +57,8 @@ def run(config: RunConfig, executor: ExecutorConfig = ExecutorConfig()) -> RunRe
         translated = log("query translation", translate_queries(dataset, parts.translator, ws))
         descriptors = log("global descriptors", global_descriptors(dataset, translated, retrieval, ws, pool))
         ranked = before_rerank = rank_database(dataset, descriptors, retrieval, config.num_pairs).ranked()
-        features = log(
-            "local features", local_features(dataset.image_names, dataset.image_root, local, ws, pool)
-        )
+        names = dataset.image_names  # after a reconstruction: the images its model registered
+        features = log("local features", local_features(names, dataset.image_root, local, ws, pool))
         reference = log("database pairs", database_pairs(dataset, local, config.reference_pairs, ws))
         log("database matches", database_matches(reference, features, local, ws, pool))
         model = log("reference model", retriangulated_model(dataset, reference, features, local, ws))
@@ -65,26 +66,15 @@ def run(config: RunConfig, executor: ExecutorConfig = ExecutorConfig()) -> RunRe
         if config.rerank:
             rerank = geometric_rerank(ranked, features, config.rerank, local, ws, pool, subsets)
             ranked = log("re-ranking matches", rerank).ranked
-        pairs_name = query_pairs_name(run.run_dir.name, config.num_pairs)
-        pairs = run.write_pairs(pairs_name, ranked, config.pairs_root / dataset.name)
+        name = query_pairs_name(run.run_dir.name, config.num_pairs)
+        pairs_file, pairs = run.write_pairs(name, ranked, config.pairs_root / dataset.name)
         top = [(query, db) for query, dbs in ranked.items() for db in dbs[: max(config.top_n)]]
         matches = log(
             "query matches", local_matches(top, features, local, ws, pool, "query matches", subsets)
         )
-        identities = descriptors.identities if descriptors else {"retrieval": retrieval.model.identity()}
-        run.record["components"] = {"db_retrieval": None, **identities, **local.record()}
-        if config.rerank:
-            run.record["components"]["rerank"] = {"name": f"top-{config.rerank}"}
-        manifest = {
-            "image_root": str(dataset.image_root.resolve()),
-            "pairs": str(run.run_dir / pairs_name),
-            "features": str(features.path.resolve()),
-            "matches": str(matches.path.resolve()),
-            "reference_model": str(model.path.resolve()),
-            "global_descriptors": descriptors.files() if descriptors else {},
-        }
-        cached = run.cached_metrics(manifest, pairs)
-        if cached is not None:
+        run.record["components"] = components_of(descriptors, retrieval, local, config.rerank)
+        manifest = manifest_of(dataset, pairs_file, features, matches, model, descriptors)
+        if (cached := run.cached_metrics(manifest, pairs)) is not None:
             log("localization", StepResult(run.run_dir, 0, len(dataset.queries)))
             return run.result(cached)
         localizations = log("localization", localize(
@@ -96,6 +86,36 @@ def run(config: RunConfig, executor: ExecutorConfig = ExecutorConfig()) -> RunRe
             before_rerank if config.rerank else None,
         )  # fmt: skip
         return run.result(metrics)
+
+
+def components_of(
+    descriptors: Descriptors | None, retrieval: Retrieval, local: LocalMatching, rerank: int
+) -> dict[str, Any]:
+    """metrics.json's ``components``: the identity of every component the results depend on."""
+    identities = descriptors.identities if descriptors else {"retrieval": retrieval.model.identity()}
+    components = {"db_retrieval": None, **identities, **local.record()}
+    if rerank:
+        components["rerank"] = {"name": f"top-{rerank}"}
+    return components
+
+
+def manifest_of(
+    dataset: Dataset,
+    pairs: Path,
+    features: StepResult,
+    matches: StepResult,
+    model: StepResult,
+    descriptors: Descriptors | None,
+) -> dict[str, Any]:
+    """manifest.json: the files the run's results come from (``nocvl report`` reads them)."""
+    return {
+        "image_root": str(dataset.image_root.resolve()),
+        "pairs": str(pairs),
+        "features": str(features.path.resolve()),
+        "matches": str(matches.path.resolve()),
+        "reference_model": str(model.path.resolve()),
+        "global_descriptors": descriptors.files() if descriptors else {},
+    }
 
 
 def database_centers(model: Path) -> dict[str, Any]:
