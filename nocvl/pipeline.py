@@ -92,8 +92,7 @@ def components_of(
     descriptors: Descriptors | None, retrieval: Retrieval, local: LocalMatching, rerank: int
 ) -> dict[str, Any]:
     """metrics.json's ``components``: the identity of every component the results depend on."""
-    identities = descriptors.identities if descriptors else {"retrieval": retrieval.model.identity()}
-    components = {"db_retrieval": None, **identities, **local.record()}
+    components = {"db_retrieval": None, **retrieval.identities(descriptors), **local.record()}
     if rerank:
         components["rerank"] = {"name": f"top-{rerank}"}
     return components

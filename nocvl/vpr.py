@@ -83,8 +83,7 @@ def run_vpr(config: VprConfig, executor: ExecutorConfig = ExecutorConfig()) -> R
         translated = log("query translation", translate_queries(dataset, parts.translator, ws))
         descriptors = log("global descriptors", global_descriptors(dataset, translated, retrieval, ws, pool))
         ranked = before_rerank = rank_database(dataset, descriptors, retrieval, config.num_pairs).ranked()
-        identities = descriptors.identities if descriptors else {"retrieval": retrieval.model.identity()}
-        components = {k: v for k, v in identities.items() if v is not None}
+        components = {k: v for k, v in retrieval.identities(descriptors).items() if v is not None}
         if parts.local is not None:  # --rerank: the shortlisted images' features, then their matches
             local = parts.local
             shortlisted = dict.fromkeys(

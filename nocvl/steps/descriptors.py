@@ -136,6 +136,11 @@ class Retrieval:
         :class:`~nocvl.retrieval.base.PairsProvider` that needs no descriptors."""
         return self.retriever.instance
 
+    def identities(self, descriptors: Descriptors | None) -> dict[str, Any]:
+        """What the retrieved pairs depend on: the descriptors' models (and translator), or the
+        retriever itself when it gives pairs without descriptors."""
+        return descriptors.identities if descriptors is not None else {"retrieval": self.model.identity()}
+
     @property
     def describes_images(self) -> bool:
         """Whether the model reads the images themselves (not ready pairs, descriptors or
