@@ -7,19 +7,17 @@ layout and build it; the pipeline only ever sees this type.
 from __future__ import annotations
 
 import functools
-import inspect
 import posixpath
-import types
-import typing
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..errors import ConfigError, NocvlError
+from ..errors import NocvlError
 from ..io.text import CameraSpec, Pose
+from ..options import check_options
 
 
 @dataclass(frozen=True)
@@ -122,72 +120,13 @@ def check_unique_submission_names(dataset: Dataset) -> None:
 # -- options -------------------------------------------------------------------------
 
 
-def _describe(hint: Any) -> str:
-    if typing.get_origin(hint) in (typing.Union, types.UnionType):
-        return " or ".join(_describe(arg) for arg in typing.get_args(hint))
-    if typing.get_origin(hint) in (tuple, list, Sequence):
-        return f"a list of {_describe(typing.get_args(hint)[0])}"
-    words = {
-        float: "a number",
-        int: "an integer",
-        bool: "true or false",
-        str: "a text",
-        Path: "a path",
-        type(None): "null",
-    }
-    return words.get(hint, getattr(hint, "__name__", str(hint)))
-
-
-def _fits(value: Any, hint: Any) -> bool:
-    """Whether a JSON-parsed option value fits a type annotation (the ones options use)."""
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        return any(_fits(value, arg) for arg in typing.get_args(hint))
-    if origin in (tuple, list, Sequence):
-        return isinstance(value, (list, tuple)) and all(_fits(v, typing.get_args(hint)[0]) for v in value)
-    if hint is float:
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    if hint is int:
-        return isinstance(value, int) and not isinstance(value, bool)
-    if hint is Path:
-        return isinstance(value, (str, Path))
-    if hint is type(None):
-        return value is None
-    return isinstance(value, hint) if isinstance(hint, type) else True
-
-
-def check_options(target: Callable[..., Any], options: Mapping[str, Any], where: str) -> None:
-    """``options`` against the keyword parameters (those with a default) of a function or
-    dataclass: unknown names and values of the wrong type are one error listing the valid
-    options, before any work is done. ``where`` names the flag or file (``--dataset-opt``)."""
-    parameters = {
-        name: p
-        for name, p in inspect.signature(target).parameters.items()
-        if p.default is not inspect.Parameter.empty
-    }
-    hints = typing.get_type_hints(inspect.unwrap(target) if inspect.isfunction(target) else target)
-    valid = (
-        ", ".join(
-            f"{name} ({_describe(hints.get(name, Any))}, default {p.default!r})"
-            for name, p in parameters.items()
-        )
-        or "none"
-    )
-    unknown = sorted(set(options) - set(parameters))
-    if unknown:
-        raise ConfigError(f"{where}: unknown option(s) {', '.join(unknown)}; valid: {valid}")
-    for name, value in options.items():
-        if name in hints and not _fits(value, hints[name]):
-            raise ConfigError(f"{where}: {name}={value!r} is not {_describe(hints[name])}; valid: {valid}")
-
-
 def checked_options(load: Callable[..., Dataset]) -> Callable[..., Dataset]:
     """Decorates ``DatasetSpec.load(self, data_root, **options)``: its options are checked
-    by :func:`check_options` against its own signature before it runs."""
+    by :func:`~nocvl.options.check_options` against its own signature before it runs."""
 
     @functools.wraps(load)
     def checked(self: Any, data_root: Path, **options: Any) -> Dataset:
-        check_options(load, options, f"--dataset-opt of {self.name}")
+        check_options(functools.partial(load, self, data_root), options, f"--dataset-opt of {self.name}")
         return load(self, data_root, **options)
 
     return checked

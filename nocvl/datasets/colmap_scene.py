@@ -43,7 +43,8 @@ from ..errors import ConfigError, InputFileError, MissingFileError, NocvlError, 
 from ..io.colmap import MODEL_FILES, model_image_names
 from ..io.paths import check_names_inside, resolve_inside, safe_component
 from ..io.text import CameraSpec, Pose, content_lines, read_poses, read_query_list
-from .base import Dataset, Query, check_options
+from ..options import check_options
+from .base import Dataset, Query
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".JPG", ".JPEG", ".PNG")
 MODEL_CANDIDATES = ("sparse/0", "sparse", "model")

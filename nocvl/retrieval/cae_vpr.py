@@ -34,9 +34,9 @@ from PIL import Image
 from torch import nn
 
 from ..checkpoints import check_fits, load_torch_file, require_file, tensors_of
-from ..datasets.base import check_options
 from ..devices import autocast, check_precision, precision_identity, resolve_device, run_in_batches
 from ..errors import ConfigError
+from ..options import from_options
 from ..weights import sha256_of
 from .backbones import geoloc_backbone
 
@@ -154,8 +154,7 @@ class CaeVprConfig:
 
 
 def build_config(options: Mapping[str, Any]) -> CaeVprConfig:
-    check_options(CaeVprConfig, options, f"--retrieval-opt of {NAME}")
-    config = CaeVprConfig(**options)
+    config = from_options(CaeVprConfig, options, f"--retrieval-opt of {NAME}")
     if config.random_init and config.weights:
         raise ConfigError(f"{NAME}: give either weights=PATH or random_init=true, not both")
     if config.dim <= 0 or config.dim % RELEASED_MAP:

@@ -22,8 +22,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..checkpoints import CheckpointError, listing
-from ..datasets.base import check_options
 from ..errors import MissingFileError
+from ..options import from_options
 
 DOWNSAMPLINGS = 2  # so height and width must be multiples of 4
 
@@ -222,5 +222,4 @@ def load_generator(path: Path | str, config: GeneratorConfig = GeneratorConfig()
 def generator_config(options: Mapping[str, Any]) -> GeneratorConfig:
     """``--generator-opt`` values as a configuration; unknown names and values of the wrong
     type are a clear error."""
-    check_options(GeneratorConfig, options, "--generator-opt of cut")
-    return GeneratorConfig(**options)
+    return from_options(GeneratorConfig, options, "--generator-opt of cut")

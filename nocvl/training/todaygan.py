@@ -33,8 +33,8 @@ from PIL import Image
 from torch import nn
 
 from ..checkpoints import CheckpointError, check_fits, load_torch_file, require_file, tensors_of
-from ..datasets.base import check_options
 from ..errors import ConfigError, MissingFileError
+from ..options import from_options
 from .generator import DOWNSAMPLINGS, ResnetBlock, head, norm, stem, strided_down
 
 PUBLISHED_AT = (
@@ -198,8 +198,7 @@ def load_todaygan(
 
 
 def todaygan_config(options: Mapping[str, Any]) -> TodayGanConfig:
-    check_options(TodayGanConfig, options, "options of todaygan")
-    return TodayGanConfig(**options)
+    return from_options(TodayGanConfig, options, "options of todaygan")
 
 
 def resized(image: np.ndarray, load_size: int) -> np.ndarray:

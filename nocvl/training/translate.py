@@ -16,9 +16,9 @@ from typing import Any
 import numpy as np
 
 from ..config import ComponentConfig
-from ..datasets.base import check_options
 from ..errors import ConfigError
 from ..images import same_size_batches
+from ..options import check_options
 from ..steps.translation import Translator, translate_folder
 from .photometric import PhotometricConfig, image_rng, night_style
 
