@@ -21,10 +21,10 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
-from ..datasets.base import Query
 from ..errors import ConfigError
 from ..images import iter_images
 from .sun import CIVIL_TWILIGHT, parse_utc, solar_elevation
@@ -52,6 +52,26 @@ DAY_CONDITIONS = frozenset(
 )
 
 
+class Routable(Protocol):
+    """What routing reads of a query: :class:`nocvl.datasets.base.Query` has it, so this
+    module needs nothing of the datasets (read-only properties: that ``Query`` is frozen)."""
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def condition(self) -> str: ...
+
+    @property
+    def capture_time(self) -> str | None: ...
+
+    @property
+    def latitude(self) -> float | None: ...
+
+    @property
+    def longitude(self) -> float | None: ...
+
+
 @dataclass(frozen=True)
 class Route:
     """Where one query goes and why."""
@@ -70,7 +90,7 @@ def route_from_condition(condition: str) -> Route | None:
     return None
 
 
-def route_from_sun(query: Query) -> Route | None:
+def route_from_sun(query: Routable) -> Route | None:
     if query.capture_time is None or query.latitude is None or query.longitude is None:
         return None
     try:
@@ -92,7 +112,7 @@ def mean_luma(image: np.ndarray) -> float:
 
 
 def route_queries(
-    queries: Sequence[Query], image_root: Path, brightness_threshold: float = BRIGHTNESS_THRESHOLD
+    queries: Sequence[Routable], image_root: Path, brightness_threshold: float = BRIGHTNESS_THRESHOLD
 ) -> dict[str, Route]:
     """Query name → :class:`Route`, by dataset condition, else sun elevation, else brightness."""
     routes: dict[str, Route] = {}
