@@ -169,7 +169,10 @@ def test_wrong_files_and_options_are_one_line_errors(files: dict[str, Path], tmp
         ({"aggregation": "gem", "facet": "attn"}, "facet must be one of query, key, value, token"),
         ({"aggregation": "gem", "gem_p": 2.5}, "gem_p 2.5 must be a whole number"),
         ({"aggregation": "gem", "weights": "w.pth"}, "either weights=PATH or random_init=true"),
-        ({"aggregation": "gem", "layers": 3}, "unknown option.*layers"),
+        (
+            {"aggregation": "gem", "layers": 3},
+            r"--retrieval-opt of anyloc: unknown option\(s\) layers; valid: vocabulary ",
+        ),
     ):
         with pytest.raises(ConfigError, match=message):
             anyloc(random_init=True, **{**SMALL, **options})

@@ -142,7 +142,9 @@ def test_release_in_the_torch_cache_and_lightning_checkpoints_load(
 
 
 def test_options_are_checked() -> None:
-    with pytest.raises(ConfigError, match="unknown option.*backbon.*valid options: backbone, vit"):
+    with pytest.raises(
+        ConfigError, match=r"--retrieval-opt of boq: unknown option\(s\) backbon; valid: backbone .*, vit "
+    ):
         boq(backbon="resnet50")
     with pytest.raises(ConfigError, match="backbone must be one of resnet50, dinov2"):
         boq(backbone="vgg16", random_init=True)

@@ -154,7 +154,9 @@ def test_wrong_key_and_shape_name_the_file_and_key(release, tmp_path: Path) -> N
 
 
 def test_options_are_checked() -> None:
-    with pytest.raises(ConfigError, match="unknown option.*resize_max"):
+    with pytest.raises(
+        ConfigError, match=r"--retrieval-opt of cae-vpr: unknown option\(s\) resize_max; valid: weights "
+    ):
         cae_vpr(device="cpu", random_init=True, resize_max=64)
     with pytest.raises(ConfigError, match="too small"):
         cae_vpr(device="cpu", random_init=True, height=240, width=320)

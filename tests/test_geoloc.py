@@ -216,7 +216,8 @@ def test_random_weights_only_when_asked_and_then_identity_says_so(tmp_path: Path
     )
     with pytest.raises(ConfigError, match="either weights=PATH or random_init=true"):
         cosplace(backbone=BACKBONE, dim=DIM, random_init=True, weights="x.pth")
-    with pytest.raises(ConfigError, match="unknown option.*backbon.*valid options: backbone, dim"):
+    unknown = r"--retrieval-opt of cosplace: unknown option\(s\) backbon; valid: backbone .*, dim "
+    with pytest.raises(ConfigError, match=unknown):
         cosplace(backbon="ResNet18")
 
 

@@ -278,7 +278,7 @@ def test_the_other_method_or_resolution_is_recognised(released_files, fast_build
 
 
 def test_option_errors() -> None:
-    with pytest.raises(ConfigError, match="unknown option.*rows.*valid options"):
+    with pytest.raises(ConfigError, match=r"--retrieval-opt of convap: unknown option\(s\) rows; valid: "):
         ConvAPRetriever(rows=4)
     with pytest.raises(ConfigError, match="not both"):
         MixVPRRetriever(random_init=True, weights="x.ckpt")

@@ -232,6 +232,58 @@ def test_bad_dataset_options_are_one_line_before_any_work(
     assert not (tmp_path / "data").exists()  # nothing generated
 
 
+@pytest.mark.parametrize(
+    "flag, option, message",
+    [
+        (
+            "--feature-opt",
+            "max_keypoint=9",
+            "--feature-opt of sift: unknown option(s) max_keypoint; valid: max_keypoints (an integer, default 2048), ",
+        ),
+        (
+            "--matcher-opt",
+            "ratio=high",
+            "--matcher-opt of mnn: ratio='high' is not a number or null; valid: ratio ",
+        ),
+        (
+            "--retrieval-opt",
+            "clusters=8",
+            "--retrieval-opt of vlad: unknown option(s) clusters; valid: num_words (an integer, default 64), ",
+        ),
+        (
+            "--search-opt",
+            "nprob=4",
+            "--search-opt: unknown option(s) nprob; valid: kind (a text, default 'flat'), ",
+        ),
+    ],
+)
+def test_bad_component_and_search_options_are_one_line_before_any_work(
+    tmp_path: Path, capsys, flag: str, option: str, message: str
+) -> None:
+    code = main(
+        [
+            "run",
+            "--dataset",
+            "synthetic",
+            "--features",
+            "sift",
+            "--matcher",
+            "mnn",
+            "--retrieval",
+            "vlad",
+            flag,
+            option,
+            "--data-root",
+            str(tmp_path / "data"),
+            "--out",
+            str(tmp_path / "out"),
+        ]
+    )
+    error = capsys.readouterr().err.strip()
+    assert code == 2 and len(error.splitlines()) == 1 and message in error
+    assert not (tmp_path / "data").exists()  # nothing generated
+
+
 def test_benchmark_options_are_checked_by_name_and_type(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="unknown option.*bogus; valid: model .*intrinsics .*cache_dir"):
         AACHEN.load(tmp_path, bogus=1)

@@ -331,7 +331,9 @@ def test_missing_weights_say_where_they_are_published(tmp_path: Path) -> None:
     with pytest.raises(MissingFileError, match=re.escape(OPENIBL.published_at)):
         sfrs()
     with pytest.raises(
-        ConfigError, match="unknown option.*whitening.*valid options: weights, format, whiten"
+        ConfigError,
+        match=r"--retrieval-opt of netvlad: unknown option\(s\) whitening; valid: weights \(a text or null, "
+        r"default None\), format \(a text, default 'auto'\), whiten \(true or false or null, default None\)",
     ):
         netvlad(whitening=False)
     with pytest.raises(ConfigError, match="either weights=PATH or random_init=true"):

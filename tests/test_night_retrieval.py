@@ -132,7 +132,8 @@ def test_registry_builds_dense_vlad_without_features_and_local_vlad_with_them():
 
 
 def test_unknown_option_names_the_retrieval_option():
-    with pytest.raises(ConfigError, match="--retrieval vlad features=sift"):
+    unknown = r"^--retrieval-opt of vlad features=sift .*: unknown option\(s\) words; valid: num_words "
+    with pytest.raises(ConfigError, match=unknown):
         LocalFeatureVlad("sift", words=3)
 
 

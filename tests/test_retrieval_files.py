@@ -149,7 +149,9 @@ def test_descriptor_errors_are_clear(descriptor_file) -> None:
         retriever.pairs(query_names, [*db_names, "db/absent.jpg"], 5)
     with pytest.raises(ConfigError, match="unknown index kind 'lsh'; valid kinds: flat, ivf, hnsw"):
         DescriptorsRetriever(path=str(path), kind="lsh")
-    with pytest.raises(ConfigError, match="valid options: path, kind"):
+    with pytest.raises(
+        ConfigError, match=r"--retrieval-opt of descriptors: unknown option\(s\) probes; valid: kind "
+    ):
         DescriptorsRetriever(path=str(path), probes=3)
     scores, indices = search_h5(np.zeros((1, 32), np.float32), path, db_names[:3], 10, IndexConfig())
     assert indices.shape == (1, 3)

@@ -153,7 +153,9 @@ def test_errors_are_one_line(salad_file: Path, tmp_path: Path) -> None:
     (tmp_path / "junk.safetensors").write_bytes(b"\x05\x00\x00\x00\x00\x00\x00\x00{oops")
     with pytest.raises(CheckpointError, match="cannot be read as a safetensors file"):
         megaloc(device="cpu", weights=str(tmp_path / "junk.safetensors"))
-    with pytest.raises(ConfigError, match="unknown option.*resize_max.*valid options"):
+    with pytest.raises(
+        ConfigError, match=r"--retrieval-opt of salad: unknown option\(s\) resize_max; valid: weights "
+    ):
         salad(device="cpu", random_init=True, resize_max=3)
     with pytest.raises(ConfigError, match="image_size=100 must be a multiple of 14"):
         salad(device="cpu", random_init=True, image_size=100)

@@ -3,6 +3,8 @@ and one-line option errors."""
 
 from __future__ import annotations
 
+import re
+
 import cv2
 import numpy as np
 import pytest
@@ -83,22 +85,23 @@ def test_sift_of_a_blank_image_is_empty():
 
 
 @pytest.mark.parametrize(
-    "option, value",
+    "option, value, said",
     [
-        ("max_keypoints", "abc"),
-        ("max_keypoints", -5),
-        ("max_keypoints", 0),
-        ("max_keypoints", 2.5),
-        ("max_keypoints", True),
-        ("resize_max", 0),
-        ("contrast_threshold", -0.1),
-        ("edge_threshold", 0.5),
-        ("n_octave_layers", 0),
-        ("root", "yes"),
+        ("max_keypoints", "abc", "--feature-opt of sift: max_keypoints='abc' is not an integer; valid: "),
+        ("max_keypoints", -5, "sift: max_keypoints must be"),
+        ("max_keypoints", 0, "sift: max_keypoints must be"),
+        ("max_keypoints", 2.5, "--feature-opt of sift: max_keypoints=2.5 is not an integer; valid: "),
+        ("max_keypoints", True, "--feature-opt of sift: max_keypoints=True is not an integer; valid: "),
+        ("resize_max", 0, "sift: resize_max must be"),
+        ("contrast_threshold", -0.1, "sift: contrast_threshold must be"),
+        ("edge_threshold", 0.5, "sift: edge_threshold must be"),
+        ("n_octave_layers", 0, "sift: n_octave_layers must be"),
+        ("root", "yes", "--feature-opt of sift: root='yes' is not true or false; valid: "),
+        ("n_octaves", 4, "--feature-opt of sift: unknown option(s) n_octaves; valid: max_keypoints "),
     ],
 )
-def test_sift_rejects_bad_options_in_one_line(option, value):
-    with pytest.raises(ConfigError, match=f"sift: {option} must be") as error:
+def test_sift_rejects_bad_options_in_one_line(option, value, said):
+    with pytest.raises(ConfigError, match=re.escape(said)) as error:
         SiftExtractor(**{option: value})
     assert "\n" not in str(error.value)
 
@@ -154,17 +157,17 @@ def test_sift_colmap_first_octave_0_keeps_fewer_keypoints_than_the_upsampled_one
 
 
 @pytest.mark.parametrize(
-    "option, value",
+    "option, value, said",
     [
-        ("max_keypoints", 0),
-        ("peak_threshold", -1),
-        ("first_octave", -2),
-        ("edge_threshold", 0.5),
-        ("root", 1),
+        ("max_keypoints", 0, "sift-colmap: max_keypoints must be"),
+        ("peak_threshold", -1, "sift-colmap: peak_threshold must be"),
+        ("first_octave", -2, "sift-colmap: first_octave must be"),
+        ("edge_threshold", 0.5, "sift-colmap: edge_threshold must be"),
+        ("root", 1, "--feature-opt of sift-colmap: root=1 is not true or false; valid: "),
     ],
 )
-def test_sift_colmap_rejects_bad_options_in_one_line(option, value):
-    with pytest.raises(ConfigError, match=f"sift-colmap: {option} must be") as error:
+def test_sift_colmap_rejects_bad_options_in_one_line(option, value, said):
+    with pytest.raises(ConfigError, match=re.escape(said)) as error:
         ColmapSiftExtractor(**{option: value})
     assert "\n" not in str(error.value)
 
@@ -228,18 +231,18 @@ def test_mutual_nn_with_empty_or_single_descriptor_sets():
 
 
 @pytest.mark.parametrize(
-    "option, value",
+    "option, value, said",
     [
-        ("ratio", 0),
-        ("ratio", 1.5),
-        ("ratio", "abc"),
-        ("ratio", True),
-        ("max_distance", -1),
-        ("max_distance", 3),
+        ("ratio", 0, "mnn: ratio must be a number in"),
+        ("ratio", 1.5, "mnn: ratio must be a number in"),
+        ("ratio", "abc", "--matcher-opt of mnn: ratio='abc' is not a number or null; valid: ratio "),
+        ("ratio", True, "--matcher-opt of mnn: ratio=True is not a number or null; valid: ratio "),
+        ("max_distance", -1, "mnn: max_distance must be a number in"),
+        ("max_distance", 3, "mnn: max_distance must be a number in"),
     ],
 )
-def test_mnn_rejects_bad_options_in_one_line(option, value):
-    with pytest.raises(ConfigError, match=f"mnn: {option} must be a number in") as error:
+def test_mnn_rejects_bad_options_in_one_line(option, value, said):
+    with pytest.raises(ConfigError, match=re.escape(said)) as error:
         MutualNNMatcher(**{option: value})
     assert "\n" not in str(error.value)
 

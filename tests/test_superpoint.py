@@ -129,7 +129,8 @@ def test_non_torch_and_missing_files_fail_clearly(tmp_path: Path) -> None:
         EXTRACTORS.load("superpoint")()
     with pytest.raises(ConfigError, match="max_keypoints must be positive or -1"):
         EXTRACTORS.load("superpoint")(random_init=True, max_keypoints=0)
-    with pytest.raises(ConfigError, match="unknown option.*detection_threshold"):
+    unknown = r"--feature-opt of superpoint: unknown option\(s\) detection_threshold; valid: weights "
+    with pytest.raises(ConfigError, match=unknown):
         EXTRACTORS.load("superpoint")(random_init=True, detection_threshold=0.1)
 
 

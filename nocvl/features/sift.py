@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..io.colmap import quiet_colmap
+from ..options import from_options
 from .base import LocalFeatures, resize_max, to_original_pixels
 
 
@@ -98,7 +99,7 @@ class SiftConfig:
 
 class SiftExtractor(_ImageByImage):
     def __init__(self, **options: Any):
-        self.config = SiftConfig(**options)
+        self.config = from_options(SiftConfig, options, "--feature-opt of sift")
         self._sift = cv2.SIFT_create(  # type: ignore[attr-defined]  # opencv's stubs lack SIFT_create
             nfeatures=self.config.max_keypoints,
             nOctaveLayers=self.config.n_octave_layers,
@@ -167,7 +168,7 @@ class ColmapSiftExtractor(_ImageByImage):
     def __init__(self, **options: Any):
         import pycolmap
 
-        self.config = ColmapSiftConfig(**options)
+        self.config = from_options(ColmapSiftConfig, options, "--feature-opt of sift-colmap")
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.num_threads = 1
         extraction.max_image_size = -1  # resize_max below, with OpenCV's area filter like sift

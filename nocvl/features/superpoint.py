@@ -24,7 +24,7 @@ evaluated with. ``device``/``precision``/``batch_size`` as in :mod:`nocvl.featur
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +37,7 @@ from torch import nn
 from ..checkpoints import check_fits, load_torch_file, require_file, tensors_of
 from ..devices import check_precision, precision_identity
 from ..errors import ConfigError
+from ..options import from_options
 from ..weights import sha256_of
 from .base import resize_max
 from .learned import BatchedExtractor, Detections, Placement, configure_torch_threads, to_numpy
@@ -156,14 +157,7 @@ def read_weights(path: Path) -> dict[str, torch.Tensor]:
 
 
 def build_config(options: dict[str, Any]) -> SuperPointConfig:
-    valid = [f.name for f in fields(SuperPointConfig)]
-    unknown = sorted(set(options) - set(valid))
-    if unknown:
-        raise ConfigError(
-            f"superpoint: unknown option(s) {', '.join(unknown)}; valid options: {', '.join(valid)}, "
-            "device, batch_size"
-        )
-    config = SuperPointConfig(**options)
+    config = from_options(SuperPointConfig, options, "--feature-opt of superpoint")
     if config.random_init and config.weights:
         raise ConfigError("superpoint: give either weights=PATH or random_init=true, not both")
     if config.max_keypoints == 0 or config.max_keypoints < -1:

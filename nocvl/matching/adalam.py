@@ -19,6 +19,7 @@ import numpy as np
 
 from ..devices import resolve_device
 from ..features.base import LocalFeatures
+from ..options import from_options
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ def has_scale_orientation(features: LocalFeatures) -> bool:
 
 class AdalamMatcher:
     def __init__(self, device: str = "auto", **options: Any):
-        self.config = AdalamConfig(**options)
+        self.config = from_options(AdalamConfig, options, "--matcher-opt of adalam")
         self.device = resolve_device(device)
 
     def identity(self) -> dict[str, Any]:

@@ -40,6 +40,7 @@ from ..devices import autocast, check_precision, precision_identity, resolve_dev
 from ..errors import ConfigError, UnknownNameError
 from ..executors import usable_cores
 from ..features.base import LocalFeatures
+from ..options import from_options
 from ..weights import sha256_of
 
 # LightGlue weights (kornia's preset name) → the weight file in nocvl.weights.
@@ -405,15 +406,15 @@ def torch_cpu() -> Any:
 
 class LightGlueMatcher:
     def __init__(self, device: str = "auto", **options: Any):
-        self.config = LightGlueConfig(**options)
+        self.config = from_options(LightGlueConfig, options, "--matcher-opt of lightglue")
         if self.config.features is not None and self.config.features not in PRESETS:
             raise UnknownNameError("LightGlue weights", self.config.features, PRESETS)
         workers, batch_size = self.config.workers, self.config.batch_size
-        if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
+        if workers is not None and workers < 1:
             raise ConfigError(
                 f"lightglue: workers must be a whole number ≥ 1 (or null: automatic), not {workers!r}"
             )
-        if not isinstance(batch_size, int) or isinstance(batch_size, bool) or batch_size < 1:
+        if batch_size < 1:
             raise ConfigError(f"lightglue: batch_size must be a whole number ≥ 1, not {batch_size!r}")
         check_precision(self.config.precision, "lightglue")
         self.device = resolve_device(device)

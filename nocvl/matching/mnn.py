@@ -17,6 +17,7 @@ from threadpoolctl import ThreadpoolController
 
 from ..errors import ConfigError
 from ..features.base import LocalFeatures
+from ..options import from_options
 
 
 @dataclass(frozen=True)
@@ -82,7 +83,7 @@ def mutual_nn_match(
 
 class MutualNNMatcher:
     def __init__(self, **options: Any):
-        self.config = MutualNNConfig(**options)
+        self.config = from_options(MutualNNConfig, options, "--matcher-opt of mnn")
 
     def identity(self) -> dict[str, Any]:
         return {"name": "mnn", **asdict(self.config)}

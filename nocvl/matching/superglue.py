@@ -19,7 +19,7 @@ SuperGluePretrainedNetwork are 100. Pairs are matched one at a time, on ``device
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ from ..checkpoints import check_fits, load_torch_file, read_manifest, require_fi
 from ..devices import resolve_device
 from ..errors import ConfigError
 from ..features.base import LocalFeatures
+from ..options import from_options
 from ..weights import sha256_of
 
 PUBLISHED_AT = "https://github.com/magicleap/SuperGluePretrainedNetwork/tree/master/models/weights"
@@ -233,16 +234,8 @@ class SuperGlueMatcher:
     """A :class:`~nocvl.matching.base.Matcher` for SuperPoint features."""
 
     def __init__(self, device: str = "auto", **options: Any):
-        valid = [f.name for f in fields(SuperGlueConfig)]
-        unknown = sorted(set(options) - set(valid))
-        if unknown:
-            raise ConfigError(
-                f"superglue: unknown option(s) {', '.join(unknown)}; valid options: {', '.join(valid)}, device"
-            )
-        self.config = SuperGlueConfig(**options)
-        if isinstance(self.config.sinkhorn_iterations, bool) or not (
-            isinstance(self.config.sinkhorn_iterations, int) and self.config.sinkhorn_iterations >= 0
-        ):
+        self.config = from_options(SuperGlueConfig, options, "--matcher-opt of superglue")
+        if self.config.sinkhorn_iterations < 0:
             raise ConfigError(
                 f"superglue: sinkhorn_iterations must be a whole number ≥ 0, not {self.config.sinkhorn_iterations!r}"
             )

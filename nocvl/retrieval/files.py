@@ -20,6 +20,7 @@ from ..config import file_sha256
 from ..errors import ConfigError, InputFileError, MissingFileError
 from ..io.h5 import GLOBAL_DESCRIPTOR, open_for_reading
 from ..io.text import content_lines, read_pairs
+from ..options import from_options
 from .index import IndexConfig, read_rows, search_h5
 
 logger = logging.getLogger(__name__)
@@ -94,12 +95,7 @@ class DescriptorsRetriever:
 
     def __init__(self, path: str | None = None, **index_options: Any):
         self.path = existing_file(path, "descriptors")
-        try:
-            self.index = IndexConfig(**index_options)
-        except TypeError as error:
-            raise ConfigError(
-                f"descriptors: {error}; valid options: path, {', '.join(IndexConfig.__dataclass_fields__)}"
-            ) from None
+        self.index = from_options(IndexConfig, index_options, "--retrieval-opt of descriptors")
         self._sha256 = file_sha256(self.path)
         with open_for_reading(self.path, "global descriptors") as handle:
             first = next(_item_names(handle), None)

@@ -15,7 +15,7 @@ holds the weights' sha256, never under a name alone. ``device`` and ``precision`
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,7 @@ from ..checkpoints import check_fits, load_torch_file, tensors_of
 from ..devices import check_precision, precision_identity, resolve_device
 from ..errors import ConfigError, MissingFileError
 from ..features.base import resize_max
+from ..options import from_options
 from ..weights import checkpoint_dir, sha256_of
 from .backbones import RESNET_BLOCKS, canonical_backbone, geoloc_backbone
 from .base import describe_same_size
@@ -197,13 +198,7 @@ class GeoLocConfig:
 
 
 def build_config(options: Mapping[str, Any], family: str) -> GeoLocConfig:
-    valid = [f.name for f in fields(GeoLocConfig)]
-    unknown = sorted(set(options) - set(valid))
-    if unknown:
-        raise ConfigError(
-            f"{family}: unknown option(s) {', '.join(unknown)}; valid options: {', '.join(valid)}"
-        )
-    config = GeoLocConfig(**options)
+    config = from_options(GeoLocConfig, options, f"--retrieval-opt of {family}")
     if config.random_init and config.weights:
         raise ConfigError(f"{family}: give either weights=PATH or random_init=true, not both")
     check_precision(config.precision, family)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -37,6 +37,7 @@ from torch import nn
 from ..checkpoints import check_fits, load_torch_file, require_file, tensors_of
 from ..devices import check_precision, precision_identity, resolve_device
 from ..errors import ConfigError, MissingFileError
+from ..options import from_options
 from ..weights import checkpoint_dir, sha256_of
 from .backbones import resnet_trunk
 from .base import describe_same_size
@@ -200,6 +201,9 @@ class MixVPRConfig(GsvConfig):
     mlp_ratio: float = 1.0  # hidden width of a mixer over its input width; every release: 1
 
 
+PAIRS = ("image_size", "aap")  # options given as one int n for (n, n), or as [height, width]
+
+
 def pair(value: Any, name: str, method: str) -> tuple[int, int]:
     """``320`` or ``[320, 320]`` → (320, 320), positive ints."""
     values = (
@@ -288,13 +292,8 @@ class GsvRetriever:
     @classmethod
     def build_config(cls, options: Mapping[str, Any]) -> Any:
         """The checked config: released head values filled in, ``image_size`` a (height, width) pair."""
-        valid = [f.name for f in fields(cls.config_type)]
-        unknown = sorted(set(options) - set(valid))
-        if unknown:
-            raise ConfigError(
-                f"{cls.name}: unknown option(s) {', '.join(unknown)}; valid options: {', '.join(valid)}"
-            )
-        config = cls.config_type(**options)
+        pairs = {name: pair(value, name, cls.name) for name, value in options.items() if name in PAIRS}
+        config = from_options(cls.config_type, {**options, **pairs}, f"--retrieval-opt of {cls.name}")
         if config.random_init and config.weights:
             raise ConfigError(f"{cls.name}: give either weights=PATH or random_init=true, not both")
         check_precision(config.precision, cls.name)
@@ -302,9 +301,8 @@ class GsvRetriever:
             raise ConfigError(
                 f"{cls.name}: interpolation must be one of {', '.join(PIL_FILTERS)}, not '{config.interpolation}'"
             )
-        if not isinstance(config.dim, int) or config.dim <= 0:
+        if config.dim <= 0:
             raise ConfigError(f"{cls.name}: dim must be a positive int, not {config.dim!r}")
-        config = replace(config, image_size=pair(config.image_size, "image_size", cls.name))
         return replace(config, **cls.resolve_head(config))
 
     @classmethod
@@ -393,7 +391,7 @@ class ConvAPRetriever(GsvRetriever):
 
     @classmethod
     def resolve_head(cls, config: ConvAPConfig) -> dict[str, Any]:
-        s1, s2 = pair(config.aap, "aap", cls.name)
+        s1, s2 = config.aap
         if config.dim % (s1 * s2):
             raise ConfigError(
                 f"convap: dim {config.dim} is not channel_pool's outputs × s1 × s2 ({s1} × {s2})"

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +43,7 @@ from ..checkpoints import CheckpointError, check_fits, load_torch_file, require_
 from ..devices import check_precision, precision_identity, resolve_device
 from ..errors import ConfigError
 from ..features.base import resize_max
+from ..options import from_options
 from ..weights import sha256_of
 from .backbones import geoloc_backbone
 from .base import describe_same_size
@@ -362,13 +363,7 @@ class NetVLADConfig:
 
 
 def build_config(options: Mapping[str, Any], family: str) -> NetVLADConfig:
-    valid = [f.name for f in fields(NetVLADConfig)]
-    unknown = sorted(set(options) - set(valid))
-    if unknown:
-        raise ConfigError(
-            f"{family}: unknown option(s) {', '.join(unknown)}; valid options: {', '.join(valid)}"
-        )
-    config = NetVLADConfig(**options)
+    config = from_options(NetVLADConfig, options, f"--retrieval-opt of {family}")
     formats = ["auto"] + [r.format for r in RELEASES.values() if r.family == family]
     if config.format not in formats:
         raise ConfigError(f"{family}: format must be one of {', '.join(formats)}, not '{config.format}'")

@@ -8,7 +8,6 @@ nocvl does the same arithmetic in plain torch so the descriptors match without t
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import fields
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
@@ -20,6 +19,7 @@ from torch import nn
 from ..checkpoints import require_file
 from ..devices import check_precision
 from ..errors import ConfigError, MissingFileError
+from ..options import from_options
 from ..weights import checkpoint_dir
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -46,13 +46,7 @@ Network = TypeVar("Network", bound=nn.Module)
 def config_from(cls: type[Config], options: Mapping[str, Any], component: str) -> Config:
     """``cls(**options)`` for a retriever config dataclass with ``weights``, ``random_init`` and
     ``precision`` fields; an unknown option or a contradiction is one :class:`ConfigError`."""
-    valid = [f.name for f in fields(cls)]  # type: ignore[arg-type]
-    unknown = sorted(set(options) - set(valid))
-    if unknown:
-        raise ConfigError(
-            f"{component}: unknown option(s) {', '.join(unknown)}; valid options: {', '.join(valid)}"
-        )
-    config = cls(**options)
+    config = from_options(cls, options, f"--retrieval-opt of {component}")
     if config.random_init and config.weights:
         raise ConfigError(f"{component}: give either weights=PATH or random_init=true, not both")
     check_precision(config.precision, component)

@@ -27,7 +27,7 @@ import json
 import math
 import struct
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,7 @@ from ..checkpoints import (
 from ..devices import check_precision, precision_identity, resolve_device
 from ..errors import ConfigError
 from ..features.base import resize_max
+from ..options import from_options
 from ..weights import sha256_of
 from .base import describe_same_size
 from .dinov2 import PATCH, DinoVisionTransformer
@@ -258,13 +259,7 @@ MEGALOC = Method(
 
 
 def build_config(method: Method, options: Mapping[str, Any]) -> OTRetrieverConfig:
-    valid = [f.name for f in fields(method.config)]
-    unknown = sorted(set(options) - set(valid))
-    if unknown:
-        raise ConfigError(
-            f"{method.name}: unknown option(s) {', '.join(unknown)}; valid options: {', '.join(valid)}"
-        )
-    config = method.config(**options)
+    config = from_options(method.config, options, f"--retrieval-opt of {method.name}")
     if config.random_init and config.weights:
         raise ConfigError(f"{method.name}: give either weights=PATH or random_init=true, not both")
     check_precision(config.precision, method.name)

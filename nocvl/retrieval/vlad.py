@@ -32,6 +32,7 @@ from ..features.base import read_features, resize_max
 from ..features.sift import root_sift
 from ..images import iter_images
 from ..io.atomic import atomic_path
+from ..options import check_options, from_options
 from .aggregate import ASSIGNMENTS, learn_vocabulary, vlad
 
 
@@ -136,6 +137,7 @@ class VladRetriever:
     """VLAD over dense RootSIFT: needs no weights at all."""
 
     def __init__(self, **options: Any):
+        check_options(VladConfig, options, "--retrieval-opt of vlad")
         if "patch_sizes" in options:
             options["patch_sizes"] = tuple(options["patch_sizes"])
         self.config = VladConfig(**options)
@@ -223,17 +225,13 @@ class LocalFeatureVlad:
     def __init__(self, features: str, feature_options: dict[str, Any] | None = None, **options: Any):
         from ..features import EXTRACTORS
 
+        where = f"--retrieval-opt of {self.method} features={features}"
         factory = EXTRACTORS.load(features)
-        try:
-            self.extractor = factory(**(feature_options or {}))
-            self.config = self.config_type(**options)
-        except TypeError as error:
-            valid = ", ".join(self.config_type.__dataclass_fields__)
-            raise ConfigError(
-                f"--retrieval {self.method} features={features}: {error}; "
-                f"--retrieval-opt takes {valid}, and the extractor's options as "
-                "feature_options='{\"max_keypoints\": 2048}'"
-            ) from None
+        check_options(factory, feature_options or {}, f"{where} feature_options")
+        self.config = from_options(
+            self.config_type, options, f"{where} (the extractor's options go in feature_options)"
+        )
+        self.extractor = factory(**(feature_options or {}))
         self.features = features
         self.features_config = ComponentConfig(features, dict(feature_options or {}))  # what workers rebuild
         self.features_path: Path | None = None  # the features.h5 to use; default: in prepare's workdir

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from ..config import ComponentConfig
 from ..errors import ConfigError
+from ..options import from_options
 from ..registry import Registry
 
 
@@ -31,30 +31,13 @@ def registry(kind: str) -> Registry[Callable[..., Any]]:
 
 def create(kind: str, component: ComponentConfig) -> Any:
     """The component a user named (a registered name, an entry point, or — typed on the
-    command line or in code — ``package.module:factory``), built with its options; options
-    the factory does not take are one error that lists the ones it does. Names read from
-    data files are checked against the registered ones where they are read."""
-    reg = registry(kind)
-    factory = reg.load(component.name, user_supplied=True)
-    try:
-        signature = inspect.signature(factory)
-    except (TypeError, ValueError):  # a builtin or C extension: let the call decide
-        signature = None
-    if signature is not None:
-        try:
-            signature.bind(**component.options)
-        except TypeError:
-            valid = [
-                name
-                for name, p in signature.parameters.items()
-                if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
-            ]
-            unknown = sorted(set(component.options) - set(valid))
-            raise ConfigError(
-                f"{kind} '{component.name}' takes no option {', '.join(unknown) or '?'}; "
-                f"valid options: {', '.join(valid) or 'none'}"
-            ) from None
-    return factory(**component.options)
+    command line or in code — ``package.module:factory``), built with its options, checked
+    first against the factory's signature (:func:`~nocvl.options.check_options`; a factory
+    that takes ``**options`` checks those against the config it hands them to). Names read
+    from data files are checked against the registered ones where they are read."""
+    factory = registry(kind).load(component.name, user_supplied=True)
+    flag = "--feature-opt" if kind == "features" else f"--{kind}-opt"  # retrieval: also --db-retrieval-opt
+    return from_options(factory, component.options, f"{flag} of {component.name}")
 
 
 @dataclass

@@ -20,6 +20,7 @@ from ..errors import ConfigError
 from ..executors import ExecutorConfig
 from ..io.atomic import write_json
 from ..io.paths import safe_component
+from ..options import from_options
 from ..retrieval.index import IndexConfig
 from .cost import Ledger, Mark, device, load_average, step_cost
 
@@ -34,10 +35,7 @@ class RunResult:
 
 
 def index_config(options: dict[str, Any]) -> IndexConfig:
-    try:
-        return IndexConfig(**options)
-    except TypeError as error:
-        raise ConfigError(f"--search-opt: {error}") from None
+    return from_options(IndexConfig, options, "--search-opt")
 
 
 class Computed(Protocol):
