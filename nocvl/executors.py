@@ -8,6 +8,10 @@ images itself from the root the task carries, so on a Ray cluster the data root 
 root must be on a shared filesystem mounted at the same path on every node, and nocvl must be
 installed there too (docs/executors.md).
 
+Executors are a plug point like datasets and matchers: :data:`EXECUTORS` names a factory that
+takes the :class:`ExecutorConfig` and returns an :class:`Executor` (plug-ins: entry-point
+group ``nocvl.executors``, or ``package.module:factory`` typed by the user).
+
     with open_executor(ExecutorConfig("processes", workers=2)) as executor:
         for result in executor.map(task, shards):
             writer.add(...)
@@ -28,9 +32,18 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, Protocol, TypedDict
 
-from .errors import ConfigError, NocvlError, UnknownNameError
+from .errors import ConfigError, NocvlError
+from .registry import Registry
 
-KINDS = ("local", "processes", "ray")
+EXECUTORS: Registry[Callable[[ExecutorConfig], Executor]] = Registry(
+    kind="executor",
+    builtin={
+        "local": "nocvl.executors:open_local",
+        "processes": "nocvl.executors:open_processes",
+        "ray": "nocvl.executors:open_ray",
+    },
+    entry_point_group="nocvl.executors",
+)
 IN_FLIGHT_PER_WORKER = 2  # one shard running, one queued: a worker never waits for the driver
 RAY_RESTARTS = 4  # per actor and per shard: a killed worker comes back, a shard that kills every
 # worker it meets ends the step instead of looping forever
@@ -39,14 +52,13 @@ RERUN_RESUMES = "rerunning the same command resumes from the shards already writ
 
 @dataclass(frozen=True)
 class ExecutorConfig:
-    kind: str = "local"  # "local" | "processes" | "ray"
+    kind: str = "local"  # a name in EXECUTORS (local, processes, ray, a plug-in) or package.module:factory
     workers: int = 1  # worker processes / Ray actors (ignored by local)
     ray_address: str | None = None  # None: a local Ray for this run; "auto" or "HOST:PORT": a cluster
     gpus_per_worker: float = 0.0  # Ray num_gpus per actor; processes: worker i sees GPU i (env)
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise UnknownNameError("executor", self.kind, list(KINDS))
+        EXECUTORS.target(self.kind, user_supplied=True)  # an unknown name fails here, before any work
         if self.workers < 1:
             raise ConfigError(f"--workers must be at least 1, not {self.workers}")
         if self.gpus_per_worker < 0:
@@ -89,11 +101,20 @@ class Executor(Protocol):
 
 
 def open_executor(config: ExecutorConfig) -> Executor:
-    if config.kind == "processes":
-        return ProcessExecutor(config.workers, config.gpus_per_worker)
-    if config.kind == "ray":
-        return RayExecutor(config.workers, config.ray_address, config.gpus_per_worker)
+    """The executor ``config.kind`` names, built by its registered factory."""
+    return EXECUTORS.load(config.kind, user_supplied=True)(config)
+
+
+def open_local(config: ExecutorConfig) -> Executor:
     return LocalExecutor()
+
+
+def open_processes(config: ExecutorConfig) -> Executor:
+    return ProcessExecutor(config.workers, config.gpus_per_worker)
+
+
+def open_ray(config: ExecutorConfig) -> Executor:
+    return RayExecutor(config.workers, config.ray_address, config.gpus_per_worker)
 
 
 class _Closing:

@@ -1,5 +1,6 @@
 """Executors move shard work without changing it: same ordered results everywhere, setup once
-per worker, bounded look-ahead, and a dead worker is an error (processes) or retried (Ray)."""
+per worker, bounded look-ahead, and a dead worker is an error (processes) or retried (Ray).
+A plug-in executor comes by entry point or package.module:factory, as other components do."""
 
 from __future__ import annotations
 
@@ -14,8 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import nocvl.registry
+from nocvl.cli import build_parser, main
 from nocvl.errors import ConfigError, MissingFileError, NocvlError, UnknownNameError
-from nocvl.executors import ExecutorConfig, gpu_devices, open_executor
+from nocvl.executors import EXECUTORS, ExecutorConfig, gpu_devices, open_executor
 
 
 @dataclass(frozen=True)
@@ -85,6 +88,91 @@ def test_config_rejects_unknown_kind_and_bad_counts():
         ExecutorConfig("processes", workers=0)
     with pytest.raises(ConfigError, match="--gpus-per-worker"):
         ExecutorConfig("ray", gpus_per_worker=-1)
+
+
+# A plug-in executor as a package would ship it: shards on a pool of threads, in shard order.
+THREADS_PLUGIN = """
+from concurrent.futures import Future, ThreadPoolExecutor
+
+from nocvl.executors import in_shard_order
+
+
+class ThreadExecutor:
+    kind = "threads"
+
+    def __init__(self, workers):
+        self.workers = workers
+        self.pool = ThreadPoolExecutor(workers)
+
+    def map(self, task, shards):
+        state = task.setup()
+        submit = lambda _, shard: self.pool.submit(task.run, state, shard)
+        yield from in_shard_order(submit, Future.result, shards, 2 * self.workers)
+
+    def close(self):
+        self.pool.shutdown()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        self.close()
+
+
+def open_threads(config):
+    return ThreadExecutor(config.workers)
+"""
+
+
+@pytest.fixture
+def threads_plugin(tmp_path, monkeypatch):
+    """``nocvl_threads_plugin:open_threads`` importable, and registered as the entry point ``threads``."""
+    folder = tmp_path / "plugin"
+    folder.mkdir()
+    (folder / "nocvl_threads_plugin.py").write_text(THREADS_PLUGIN)
+    monkeypatch.syspath_prepend(str(folder))
+    entry_points = {"nocvl.executors": {"threads": "nocvl_threads_plugin:open_threads"}}
+    monkeypatch.setattr(nocvl.registry, "plugin_targets", lambda group: entry_points.get(group, {}))
+    yield "nocvl_threads_plugin:open_threads"
+    sys.modules.pop("nocvl_threads_plugin", None)
+
+
+@pytest.mark.parametrize("kind", ["nocvl_threads_plugin:open_threads", "threads"])
+def test_a_plugin_executor_by_module_path_or_entry_point_runs_a_map(tmp_path, threads_plugin, kind):
+    config = ExecutorConfig(kind, workers=3)
+    assert config.record() == {"kind": kind, "workers": 3}
+    log_dir = tmp_path / "plugin-log"
+    log_dir.mkdir()
+    with open_executor(config) as executor:
+        assert type(executor).__name__ == "ThreadExecutor" and executor.workers == 3
+        results = list(executor.map(WeightedSum(str(log_dir), delay_s=0.01), range(9)))
+    assert_same(results, local_results(tmp_path, range(9)))
+    assert setup_pids(log_dir) == [os.getpid()]  # threads: one setup, in this process
+
+
+def test_an_unknown_executor_is_one_error_listing_the_names(threads_plugin):
+    with pytest.raises(UnknownNameError) as raised:
+        ExecutorConfig("spark", workers=2)
+    assert (
+        str(raised.value) == "unknown executor 'spark'; valid executor names: local, processes, ray, threads"
+    )
+    assert raised.value.valid == EXECUTORS.names()
+    # A module path is the user's to check: it fails when opened, naming the module.
+    with pytest.raises(ConfigError, match="cannot import 'no_such_module' for 'no_such_module:factory'"):
+        open_executor(ExecutorConfig("no_such_module:factory"))
+
+
+def test_cli_executor_lists_the_registry_names_and_takes_a_module_path(threads_plugin, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "(local, processes, ray, threads, or package.module:factory)" in help_text
+    args = build_parser().parse_args(["run", "--dataset", "synthetic", "--executor", threads_plugin])
+    assert args.executor == threads_plugin
+    code = main(["run", "--dataset", "synthetic", "--executor", "spark", "--out", str(tmp_path / "out")])
+    assert code == 2
+    assert "valid executor names: local, processes, ray, threads" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
 
 
 def test_record_says_where_the_work_ran():

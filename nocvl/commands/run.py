@@ -63,12 +63,14 @@ def add_component_arguments(parser: argparse.ArgumentParser) -> None:
         help="nearest-neighbour search, e.g. kind=ivf nprobe=32 (default exact)",
     )
     parser.add_argument("--out", type=Path, default=Path("outputs"), help="output root (default outputs/)")
+    from ..executors import EXECUTORS  # its names; an executor's code loads when one opens
+
     parser.add_argument(
         "--executor",
-        choices=("local", "processes", "ray"),
         default="local",
         help="where per-image/pair/query work runs: in this process (default), in worker "
-        "processes, or on a Ray cluster; results are identical",
+        f"processes, or on a Ray cluster; results are identical ({', '.join(EXECUTORS.names())}, "
+        "or package.module:factory)",
     )
     parser.add_argument(
         "--workers",
