@@ -68,12 +68,14 @@ def add_component_arguments(parser: argparse.ArgumentParser) -> None:
         help="nearest-neighbour search, e.g. kind=ivf nprobe=32 (default exact)",
     )
     add_root_arguments(parser)
+    from ..executors import EXECUTORS  # its names; an executor's code loads when one opens
+
     parser.add_argument(
         "--executor",
-        choices=("local", "processes", "ray"),
         default="local",
         help="where per-image/pair/query work runs: in this process (default), in worker "
-        "processes, or on a Ray cluster; results are identical",
+        f"processes, or on a Ray cluster; results are identical ({', '.join(EXECUTORS.names())}, "
+        "or package.module:factory)",
     )
     parser.add_argument(
         "--workers",
