@@ -61,10 +61,10 @@ from nocvl.errors import ConfigError, NocvlError
 from nocvl.evaluate import THRESHOLDS
 from nocvl.io.atomic import write_json, write_text
 from nocvl.io.lock import file_lock
-from nocvl.pipeline import RunResult
 from nocvl.pipeline import run as run_pipeline
 from nocvl.steps.components import create
 from nocvl.steps.metrics import localization_by_n
+from nocvl.steps.runs import RunResult
 from nocvl.training.groups import GroupsConfig, first_groups, images_of
 from nocvl.training.losses import IktConfig
 from nocvl.training.photometric import PhotometricConfig

@@ -18,7 +18,8 @@ import time
 from pathlib import Path
 
 from nocvl.config import ComponentConfig, RunConfig
-from nocvl.pipeline import load_dataset, run
+from nocvl.datasets import load_dataset
+from nocvl.pipeline import run
 from nocvl.steps.metrics import format_table
 
 

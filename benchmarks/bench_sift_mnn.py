@@ -25,10 +25,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from nocvl.datasets import load_dataset
 from nocvl.features.sift import ColmapSiftExtractor, SiftExtractor
 from nocvl.images import read_image
 from nocvl.matching.mnn import mutual_nn_match
-from nocvl.pipeline import load_dataset
 
 
 def cpu_ms(function, repeats: int, per: int = 1) -> tuple[float, float]:

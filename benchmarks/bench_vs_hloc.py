@@ -236,9 +236,9 @@ def prepare_inputs(args, work: Path):
     """The dataset, the retrieval and covisibility pairs files, and hloc's query list."""
     import pycolmap
 
+    from nocvl.datasets import load_dataset
     from nocvl.datasets.aachen_layout import find_model_dir
     from nocvl.matching.base import unique_pairs
-    from nocvl.pipeline import load_dataset
     from nocvl.sfm.triangulate import reference_pairs
 
     dataset = load_dataset("synthetic", args.data_root, {"scale": args.scale})
