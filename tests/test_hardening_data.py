@@ -208,44 +208,18 @@ def test_a_scene_file_cannot_name_code_to_import(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    "option, message",
-    [
-        (
-            "bogus=1",
-            "unknown option(s) bogus; valid: scale (a number, default 1.0), seed (an integer, default 0)",
-        ),
-        ("scale=abc", "scale='abc' is not a number"),
-        ("seed=1.5", "seed=1.5 is not an integer"),
-        ("seed=-1", "seed a non-negative integer"),
-        ("scale=1e400", "scale must be a positive number"),
-    ],
-)
-def test_bad_dataset_options_are_one_line_before_any_work(
-    tmp_path: Path, capsys, option: str, message: str
-) -> None:
-    code = main(
-        [
-            "run",
-            "--dataset",
-            "synthetic",
-            "--retrieval",
-            "vlad",
-            "--dataset-opt",
-            option,
-            "--data-root",
-            str(tmp_path / "data"),
-            "--out",
-            str(tmp_path / "out"),
-        ]
-    )
-    error = capsys.readouterr().err.strip()
-    assert code == 2 and len(error.splitlines()) == 1 and message in error and "--dataset-opt" in error
-    assert not (tmp_path / "data").exists()  # nothing generated
-
-
-@pytest.mark.parametrize(
     "flag, option, message",
     [
+        (
+            "--dataset-opt",
+            "bogus=1",
+            "--dataset-opt of synthetic: unknown option(s) bogus; valid: scale (a number, default 1.0), "
+            "seed (an integer, default 0)",
+        ),
+        ("--dataset-opt", "scale=abc", "scale='abc' is not a number"),
+        ("--dataset-opt", "seed=1.5", "seed=1.5 is not an integer"),
+        ("--dataset-opt", "seed=-1", "seed a non-negative integer"),
+        ("--dataset-opt", "scale=1e400", "scale must be a positive number"),
         (
             "--feature-opt",
             "max_keypoint=9",
@@ -268,7 +242,7 @@ def test_bad_dataset_options_are_one_line_before_any_work(
         ),
     ],
 )
-def test_bad_component_and_search_options_are_one_line_before_any_work(
+def test_bad_options_are_one_line_before_any_work(
     tmp_path: Path, capsys, flag: str, option: str, message: str
 ) -> None:
     code = main(
@@ -291,7 +265,7 @@ def test_bad_component_and_search_options_are_one_line_before_any_work(
         ]
     )
     error = capsys.readouterr().err.strip()
-    assert code == 2 and len(error.splitlines()) == 1 and message in error
+    assert code == 2 and len(error.splitlines()) == 1 and message in error and flag in error
     assert not (tmp_path / "data").exists()  # nothing generated
 
 
