@@ -32,14 +32,13 @@ import os
 import shutil
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from proctree import high_water_mib, reset_high_water, tree_usage
+from proctree import PeakSampler, tree_usage
 
 
 def step_name(line: str) -> str | None:
@@ -49,39 +48,6 @@ def step_name(line: str) -> str | None:
     if not sep or not (rest.startswith("computed") or rest.startswith("cached")):
         return None
     return name.split(" (")[0]  # 'reference model (123 points)' → 'reference model'
-
-
-class PeakSampler:
-    """The highest resident memory of a process tree, sampled every 0.2 s in a thread, since
-    the last :meth:`restart`. A sample that began before a restart is dropped, so one step's
-    peak never leaks into the next."""
-
-    def __init__(self, pid: int):
-        self.pid, self.peak, self.epoch = pid, 0.0, 0
-        self.lock, self.done = threading.Lock(), threading.Event()
-        self.thread = threading.Thread(target=self._sample, daemon=True)
-        self.thread.start()
-
-    def _sample(self) -> None:
-        while not self.done.is_set():
-            epoch = self.epoch
-            resident = tree_usage(self.pid)[0]
-            with self.lock:
-                if epoch == self.epoch:
-                    self.peak = max(self.peak, resident)
-            self.done.wait(0.2)
-
-    def restart(self, resident: float) -> float:
-        """The peak so far (the root process's ``VmHWM`` included); then start again from ``resident``."""
-        with self.lock:
-            top = max(self.peak, high_water_mib(self.pid))
-            reset_high_water(self.pid)
-            self.peak, self.epoch = resident, self.epoch + 1
-        return top
-
-    def stop(self) -> None:
-        self.done.set()
-        self.thread.join()
 
 
 def timed(command: list[str], label: str | None) -> list[dict]:

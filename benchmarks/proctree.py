@@ -4,6 +4,7 @@ what the benchmarks that run nocvl or hloc as child processes measure."""
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 
 PAGE_MIB = os.sysconf("SC_PAGE_SIZE") / 2**20
@@ -55,3 +56,36 @@ def reset_high_water(pid: int) -> None:
         Path(f"/proc/{pid}/clear_refs").write_text("5")
     except OSError:
         pass
+
+
+class PeakSampler:
+    """The highest resident memory of a process tree, sampled every 0.2 s in a thread, since
+    the last :meth:`restart`. A sample that began before a restart is dropped, so one step's
+    peak never leaks into the next."""
+
+    def __init__(self, pid: int):
+        self.pid, self.peak, self.epoch = pid, 0.0, 0
+        self.lock, self.done = threading.Lock(), threading.Event()
+        self.thread = threading.Thread(target=self._sample, daemon=True)
+        self.thread.start()
+
+    def _sample(self) -> None:
+        while not self.done.is_set():
+            epoch = self.epoch
+            resident = tree_usage(self.pid)[0]
+            with self.lock:
+                if epoch == self.epoch:
+                    self.peak = max(self.peak, resident)
+            self.done.wait(0.2)
+
+    def restart(self, resident: float) -> float:
+        """The peak so far (the root process's ``VmHWM`` included); then start again from ``resident``."""
+        with self.lock:
+            top = max(self.peak, high_water_mib(self.pid))
+            reset_high_water(self.pid)
+            self.peak, self.epoch = resident, self.epoch + 1
+        return top
+
+    def stop(self) -> None:
+        self.done.set()
+        self.thread.join()
