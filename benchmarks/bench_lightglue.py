@@ -105,7 +105,7 @@ def main() -> None:
     pairs = [(features[a], features[b]) for a, b in pairs_by_name]
 
     def matcher(device: str, batch_size: int):
-        built = MATCHERS.load("lightglue")(device=device, batch_size=batch_size, workers=1)
+        built = MATCHERS.load("lightglue")(device=device, batch_size=batch_size)
         built.check_features(extractor.identity())
         return built
 

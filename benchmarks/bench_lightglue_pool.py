@@ -1,20 +1,23 @@
-"""LightGlue's own process pool against the executor's processes: the same pairs, side by side.
+"""LightGlue in one process against the executor's worker processes: the same pairs, side by side.
 
 The matching step (``nocvl.steps.matches.match_pairs``) matches the same pairs of the
-synthetic city's database (DISK or XFeat features, extracted once into ``--cache``) three
-ways, each in a fresh child process whose process tree is sampled for its resident memory:
+synthetic city's database (DISK or XFeat features, extracted once into ``--cache``) each
+way, in a fresh child process whose process tree is sampled for its resident memory:
 
-    own-pool   --executor local, LightGlue workers=None (its own pool, the automatic default)
-    one        --executor local, LightGlue workers=1 (one process, torch on every core)
-    executor   --executor processes --workers 2, LightGlue workers=1 (the executor's parallelism)
-    nested     --executor processes --workers 2, LightGlue workers=None (each worker's own pool)
+    one        --executor local (one process, torch on every core)
+    executor   --executor processes --workers 2 (each worker with cores // 2 torch threads)
+
+The commit that added this file (``git log --diff-filter=A -- benchmarks/bench_lightglue_pool.py``)
+also ran LightGlue's own process pool (its ``workers`` option, since removed: the executor
+matched as fast; docs/performance.md, "LightGlue's own process pool", has the figures):
+check that commit out to measure the pool again.
 
 Every configuration runs ``--rounds`` times, the order rotated each round (a machine shared
-with other jobs drifts), and its matches are compared with the first own-pool run's, array by
-array. Prints the load average, the threads each way gets, and one Markdown row per
-configuration: wall seconds of match_pairs (model load and worker start included), pairs/s,
-CPU seconds and peak RSS of the process tree, each as the median and range over the rounds, and
-whether the matches are identical.
+with other jobs drifts), and its matches are compared with the first run's, array by array.
+Prints the load average, the threads each way gets, and one Markdown row per configuration:
+wall seconds of match_pairs (model load and worker start included), pairs/s, CPU seconds and
+peak RSS of the process tree, each as the median and range over the rounds, and whether the
+matches are identical.
 
     nice -n 5 python benchmarks/bench_lightglue_pool.py --data-root datasets --pairs 384 --rounds 2
 """
@@ -36,12 +39,7 @@ import numpy as np
 from proctree import PeakSampler
 
 # Configuration → (executor kind, executor workers, LightGlue options).
-WAYS = {
-    "own-pool": ("local", 1, {}),
-    "one": ("local", 1, {"workers": 1}),
-    "executor": ("processes", 2, {"workers": 1}),
-    "nested": ("processes", 2, {}),
-}
+WAYS = {"one": ("local", 1, {}), "executor": ("processes", 2, {})}
 THREAD_VARIABLES = ("NOCVL_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 
@@ -151,7 +149,7 @@ def main() -> None:
         "--pairs", type=int, default=384, help="a multiple of 128 fills 2 workers' 64-pair shards"
     )
     parser.add_argument("--rounds", type=int, default=2)
-    parser.add_argument("--ways", nargs="+", choices=list(WAYS), default=["own-pool", "one", "executor"])
+    parser.add_argument("--ways", nargs="+", choices=list(WAYS), default=list(WAYS))
     parser.add_argument("--cache", type=Path, default=Path("/tmp/nocvl-bench-lightglue-pool"))
     parser.add_argument("--child", choices=list(WAYS), help=argparse.SUPPRESS)
     parser.add_argument("--preset", help=argparse.SUPPRESS)
@@ -166,8 +164,7 @@ def main() -> None:
     print(
         f"{os.cpu_count()} cores; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}; "
         f"{', '.join(f'{v}={os.environ[v]}' for v in THREAD_VARIABLES if v in os.environ) or 'no thread variables'} "
-        "(children run without them: own-pool and executor give each worker cores // workers threads, "
-        "one gives torch every core)",
+        "(children run without them: one gives torch every core, executor each worker cores // 2)",
         flush=True,
     )
     runs: dict[str, list[dict]] = {way: [] for way in args.ways}

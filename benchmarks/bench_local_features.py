@@ -14,11 +14,11 @@
    threads. The model is kornia's LightGlue (hloc calls cvg/LightGlue, whose CPU
    cross-attention builds the similarity matrix explicitly; kornia's fused attention is
    faster, so the baseline is, if anything, quicker than hloc). nocvl runs its own
-   matching step (``match_pairs``, h5 in and out) as 1 process × every thread, as
-   ``workers`` processes × 1 thread, and with ``db_3d_only``: only the day photos' keypoints
+   matching step (``match_pairs``, h5 in and out) as 1 process × every thread, alone and
+   with ``db_3d_only``: only the day photos' keypoints
    that carry a 3-D point of a reference model reconstructed from the day photos with the
    same features and matcher (pycolmap, cached under ``--cache``). Each variant runs in a
-   fresh process; setup (model load, worker start) is timed apart from the matching;
+   fresh process; setup (model load) is timed apart from the matching;
    ``--rounds`` interleave the variants, and each round's ratio is against the baseline
    run just before it.
 3. ``--run RUN_DIR`` (a finished ``nocvl run --features disk --matcher lightglue``): the
@@ -33,7 +33,7 @@ textured stand-ins (and no reference model). Thread count: every core, or
 ``NOCVL_THREADS`` (see :func:`nocvl.features.learned.configure_torch_threads`).
 
     python benchmarks/bench_local_features.py [--sections extraction,disk-lightglue,end-to-end]
-        [--sizes 640,1024] [--repeats 2] [--rounds 1] [--workers 2] [--run RUN_DIR] [--skip-hloc]
+        [--sizes 640,1024] [--repeats 2] [--rounds 1] [--run RUN_DIR] [--skip-hloc]
 """
 
 from __future__ import annotations
@@ -244,19 +244,12 @@ def nocvl_match(
     start = time.perf_counter()
     matcher = MATCHERS.load("lightglue")(**options)
     matcher.check_features({"name": "disk"})
-    if matcher.config.workers > 1:  # start the workers (each loads the model) before the clock
-        pool = matcher.pool()
-        for future in [pool.submit(os.getpid) for _ in range(matcher.config.workers)]:
-            future.result()
-        threads = f"{matcher.config.workers}x{max(1, len(os.sched_getaffinity(0)) // matcher.config.workers)}"
-    else:
-        matcher.model()
-        threads = f"1x{torch.get_num_threads()}"
+    matcher.model()
+    threads = f"1x{torch.get_num_threads()}"
     setup = time.perf_counter() - start
     start = time.perf_counter()
     match_pairs(matcher, Path(features), pairs, Path(output), subsets=subsets)
     seconds = time.perf_counter() - start
-    matcher.close()
     return {"setup": setup, "seconds": seconds, "threads": threads}
 
 
@@ -296,25 +289,15 @@ def compare_matching(
     pairs: list[tuple[str, str]],
     with_3d: dict[str, np.ndarray] | None,
     rounds: int,
-    workers: int,
     skip_hloc: bool,
     cvg: bool = False,
 ) -> None:
     variants = [] if skip_hloc else [Variant("hloc-equivalent", None)]
     if cvg:
         variants.append(Variant("hloc, cvg CPU cross-attention", {"cvg": True}))
-    variants += [
-        Variant("nocvl 1 process", {"workers": 1}),
-        Variant(f"nocvl {workers} workers", {"workers": workers}),
-    ]
+    variants.append(Variant("nocvl 1 process", {}))
     if with_3d is not None:
-        variants.append(
-            Variant(
-                f"nocvl {workers} workers + db_3d_only",
-                {"workers": workers, "db_3d_only": True},
-                subsets=True,
-            )
-        )
+        variants.append(Variant("nocvl 1 process + db_3d_only", {"db_3d_only": True}, subsets=True))
     kept = ""
     if with_3d is not None:
         dbs = sorted({db for _, db in pairs})
@@ -379,7 +362,7 @@ def compare_matching(
         )
 
 
-def sacre_coeur_disk_lightglue(cache: Path, rounds: int, workers: int, skip_hloc: bool, cvg: bool) -> None:
+def sacre_coeur_disk_lightglue(cache: Path, rounds: int, skip_hloc: bool, cvg: bool) -> None:
     """The night photo against the 10 day photos at 1024 px, 5000 keypoints, with the day
     photos' reference model (built once, cached)."""
     from nocvl.sfm.reconstruct import reconstruct
@@ -401,10 +384,9 @@ def sacre_coeur_disk_lightglue(cache: Path, rounds: int, workers: int, skip_hloc
 
         if not (model_dir / "points3D.bin").exists():
             print(f"building the day photos' reference model once (DISK + LightGlue, pycolmap) → {model_dir}")
-            matcher = MATCHERS.load("lightglue")(workers=workers)
+            matcher = MATCHERS.load("lightglue")()
             matcher.check_features(extractor.identity())
             reconstruct(SACRE_COEUR, day, extractor, matcher, features, folder / "db-matches.h5", model_dir)
-            matcher.close()
         model = pycolmap.Reconstruction(str(model_dir))
         with_3d = {name: keep for name, keep in keypoints_with_3d(model).items()}
         missing = [name for name in day if name not in with_3d]
@@ -423,15 +405,12 @@ def sacre_coeur_disk_lightglue(cache: Path, rounds: int, workers: int, skip_hloc
         pairs,
         with_3d,
         rounds,
-        workers,
         skip_hloc,
         cvg,
     )
 
 
-def run_disk_lightglue(
-    run_dir: Path, max_pairs: int, rounds: int, workers: int, skip_hloc: bool, cvg: bool
-) -> None:
+def run_disk_lightglue(run_dir: Path, max_pairs: int, rounds: int, skip_hloc: bool, cvg: bool) -> None:
     """The same comparison on a finished run's query pairs and re-triangulated reference model."""
     import pycolmap
 
@@ -459,7 +438,6 @@ def run_disk_lightglue(
         pairs,
         with_3d,
         rounds,
-        workers,
         skip_hloc,
         cvg,
     )
@@ -491,7 +469,6 @@ def main() -> None:
     parser.add_argument("--sizes", default="640,1024")
     parser.add_argument("--repeats", type=int, default=2, help="extraction section: best of this many")
     parser.add_argument("--rounds", type=int, default=1, help="disk-lightglue: interleaved rounds (median)")
-    parser.add_argument("--workers", type=int, default=2, help="nocvl's worker processes in disk-lightglue")
     parser.add_argument("--run", type=Path, help="also compare on this finished disk+lightglue run's pairs")
     parser.add_argument("--max-pairs", type=int, default=20, help="pairs of --run to time")
     parser.add_argument("--cache", type=Path, default=Path("outputs/cache/bench-local-features"))
@@ -519,9 +496,9 @@ def main() -> None:
     if "extraction" in sections:
         bench_extraction_and_matching(bench, sizes)
     if "disk-lightglue" in sections:
-        sacre_coeur_disk_lightglue(args.cache, args.rounds, args.workers, args.skip_hloc, args.cvg)
+        sacre_coeur_disk_lightglue(args.cache, args.rounds, args.skip_hloc, args.cvg)
     if args.run is not None:
-        run_disk_lightglue(args.run, args.max_pairs, args.rounds, args.workers, args.skip_hloc, args.cvg)
+        run_disk_lightglue(args.run, args.max_pairs, args.rounds, args.skip_hloc, args.cvg)
     if "end-to-end" in sections:
         bench_end_to_end(bench, max(sizes))
 

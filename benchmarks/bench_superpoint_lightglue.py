@@ -62,7 +62,7 @@ if job["stage"] == "extract":
     extractor = EXTRACTORS.load("superpoint")(weights=job["weights"]["superpoint"], device="cpu", **job["recipe"])
     extract_features(extractor, Path(job["images"]), job["names"], work / "nocvl-features.h5")
 else:
-    matcher = MATCHERS.load("lightglue")(weights=job["weights"]["lightglue"], device="cpu", workers=1)
+    matcher = MATCHERS.load("lightglue")(weights=job["weights"]["lightglue"], device="cpu")
     matcher.check_features({"name": "superpoint"})
     pairs = [tuple(line.split()) for line in Path(job["pairs"]).read_text().splitlines()]
     match_pairs(matcher, work / "nocvl-features.h5", pairs, work / "nocvl-matches.h5")

@@ -355,8 +355,8 @@ def test_batched_pairs_match_as_one_pair_at_a_time(fetched, disk_pairs):
         for f, n in ((a, 240), (b, 200), (c, 170))
     )
     pairs = [(a, b), (a, c), (b, c), (c, a), (b, a)]
-    one = MATCHERS.load("lightglue")(workers=1)
-    batched = MATCHERS.load("lightglue")(workers=1, batch_size=3)
+    one = MATCHERS.load("lightglue")()
+    batched = MATCHERS.load("lightglue")(batch_size=3)
     for matcher in (one, batched):
         matcher.check_features({"name": "disk"})
     alone, together = one.match(pairs), batched.match(pairs)
@@ -369,8 +369,8 @@ def test_batched_pairs_match_as_one_pair_at_a_time(fetched, disk_pairs):
 
 def test_bf16_lightglue_runs_on_the_cpu_and_has_its_own_cache_key(fetched, disk_pairs):
     (a, b, _), _ = disk_pairs
-    full = MATCHERS.load("lightglue")(workers=1)
-    half = MATCHERS.load("lightglue")(workers=1, precision="bf16")
+    full = MATCHERS.load("lightglue")()
+    half = MATCHERS.load("lightglue")(precision="bf16")
     for matcher in (full, half):
         matcher.check_features({"name": "disk"})
     ((m_full, _),) = full.match([(a, b)])
@@ -421,43 +421,29 @@ def test_keypoint_subset_matches_index_the_original_keypoints(fetched, disk_pair
 
 
 @pytest.mark.slow
-def test_matching_is_deterministic_and_workers_give_the_same_matches(fetched, disk_pairs):
+def test_matching_is_deterministic_and_an_image_without_keypoints_matches_nothing(fetched, disk_pairs):
     (a, b, c), _ = disk_pairs
     pairs = [(a, b), (a, c), (b, c)]
     one = MATCHERS.load("lightglue")()
     one.check_features({"name": "disk"})
     first = one.match(pairs)
     one._runner = None  # a new cache: recomputed from scratch
-    again = one.match(pairs)
-    two = MATCHERS.load("lightglue")(workers=2)
-    two.check_features({"name": "disk"})
-    try:
-        parallel = two.match(
-            pairs
-            + [
-                (
-                    a,
-                    LocalFeatures(
-                        np.zeros((0, 2), np.float32),
-                        np.zeros((0, 128), np.float32),
-                        np.zeros(0, np.float32),
-                        (320, 240),
-                    ),
-                )
-            ]
-        )
-    finally:
-        two.close()
-    assert np.all(parallel[3][0] == -1)
-    for x, y, z in zip(first, again, parallel):
+    empty = LocalFeatures(
+        np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32), np.zeros(0, np.float32), (320, 240)
+    )
+    again = one.match(pairs + [(a, empty)])
+    assert np.all(again[3][0] == -1) and np.all(again[3][1] == 0)
+    for x, y in zip(first, again):
         np.testing.assert_array_equal(x[0], y[0])
-        np.testing.assert_array_equal(x[0], z[0])
-        np.testing.assert_array_equal(x[1], z[1])
-    # workers change nothing the cache key depends on; db_3d_only does
-    assert two.identity() == one.identity()
+        np.testing.assert_array_equal(x[1], y[1])
+    # db_3d_only changes the cache key (the query matches change)
     assert MATCHERS.load("lightglue")(db_3d_only=True).identity() != MATCHERS.load("lightglue")().identity()
-    with pytest.raises(ConfigError, match="workers"):
-        MATCHERS.load("lightglue")(workers=0)
+
+
+def test_lightglue_workers_option_is_gone_and_says_to_use_the_executor():
+    """Parallelism is the executor's (docs/performance.md measured LightGlue's own pool)."""
+    with pytest.raises(ConfigError, match="workers option is gone.*--executor processes --workers N"):
+        MATCHERS.load("lightglue")(workers=2)
 
 
 def test_database_keypoints_with_3d_points_localize_as_well_as_all(tmp_path):

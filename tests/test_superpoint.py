@@ -146,7 +146,7 @@ def test_lightglue_matches_superpoint_features_from_the_given_file(
 ) -> None:
     extractor = EXTRACTORS.load("superpoint")(weights=str(weights), **SMALL)
     f0, f1 = extractor.extract([photo(0), photo(0)[:, 2:]])
-    matcher = MATCHERS.load("lightglue")(weights=str(lightglue_weights), workers=1)
+    matcher = MATCHERS.load("lightglue")(weights=str(lightglue_weights))
     matcher.check_features(extractor.identity())
     assert matcher.identity()["features"] == "superpoint" and len(matcher.identity()["weights_sha256"]) == 64
     ((matches0, scores0),) = matcher.match([(f0, f1)])
@@ -162,7 +162,7 @@ def test_lightglue_for_superpoint_needs_its_file_and_checks_it(weights: Path, tm
     state["posenc.Wr.weight"] = torch.zeros(32, 4)
     broken = tmp_path / "sp_lg.pth"
     torch.save(state, broken)
-    matcher = MATCHERS.load("lightglue")(weights=str(broken), workers=1)
+    matcher = MATCHERS.load("lightglue")(weights=str(broken))
     matcher.check_features(identity)
     with pytest.raises(CheckpointError, match=r"posenc\.Wr\.weight has shape \(32, 4\), expected \(32, 2\)"):
         matcher.model()
@@ -177,7 +177,7 @@ def test_the_feature_and_matching_steps_write_hloc_files(
     cv2.imwrite(str(tmp_path / "images" / "a.png"), scene[:, :150])
     cv2.imwrite(str(tmp_path / "images" / "b.png"), scene[:, 8:])
     extractor = EXTRACTORS.load("superpoint")(weights=str(weights), max_keypoints=100)
-    matcher = MATCHERS.load("lightglue")(weights=str(lightglue_weights), workers=1)
+    matcher = MATCHERS.load("lightglue")(weights=str(lightglue_weights))
     matcher.check_features(extractor.identity())
     extract_features(extractor, tmp_path / "images", ["a.png", "b.png"], tmp_path / "features.h5")
     match_pairs(matcher, tmp_path / "features.h5", [("a.png", "b.png")], tmp_path / "matches.h5")

@@ -168,7 +168,7 @@ def check(reference_src: Path, reference_python: Path, work: Path) -> list[Row]:
             continue
         matchers = {
             "superpoint+lightglue": (
-                LightGlueMatcher(device="cpu", weights=str(weights["lightglue"]), workers=1),
+                LightGlueMatcher(device="cpu", weights=str(weights["lightglue"])),
                 f"{hloc} matchers/lightglue.py + cvg/LightGlue@{lightglue}",
             ),
             "superglue": (

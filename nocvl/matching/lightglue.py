@@ -14,8 +14,9 @@ time), and what depends on one image only — normalised keypoints, positional e
 input projection and the first layer's self-attention — is computed once per image and
 reused by every pair that image is in (a query is matched to all its retrieved images).
 ``device`` and ``precision`` (autocast) as in :mod:`nocvl.devices`; on out-of-memory the
-batch is halved. ``workers=N`` (CPU only) runs the batches in N processes of one torch
-thread each: on a small CPU, LightGlue's many small ops scale badly across threads.
+batch is halved. Running pairs in parallel is the executor's job (``--executor processes
+--workers N``, each worker with cores // N torch threads): the process pool LightGlue had of
+its own was no faster than that (docs/performance.md, "LightGlue's own process pool").
 ``db_3d_only=true`` asks the pipeline to give query ↔ database matching only the database
 keypoints that carry a 3-D point of the reference model (the only ones that can become
 2D–3D correspondences); matches still index the original keypoints.
@@ -24,8 +25,6 @@ keypoints that carry a 3-D point of the reference model (the only ones that can 
 from __future__ import annotations
 
 import hashlib
-import os
-import weakref
 from collections import OrderedDict
 from dataclasses import asdict, dataclass
 from importlib.metadata import version
@@ -38,7 +37,6 @@ from .. import weights as weight_files
 from ..checkpoints import check_fits, load_torch_file, read_manifest, require_file, tensors_of
 from ..devices import autocast, check_precision, precision_identity, resolve_device, run_in_batches
 from ..errors import ConfigError, UnknownNameError
-from ..executors import usable_cores
 from ..features.base import LocalFeatures
 from ..weights import sha256_of
 
@@ -76,11 +74,6 @@ class LightGlueConfig:
     # Query ↔ database matching sees only the database keypoints with a 3-D point (the
     # pipeline passes them); part of the identity, since the query matches change.
     db_3d_only: bool = False
-    # Processes that match the pairs of a batch, each with cores // workers torch threads;
-    # 1: in this process, on every core (see configure_torch_threads); None: one process per
-    # NOCVL_THREADS (default 1) cores, at most 4, for calls of 16 pairs or more (a batch of
-    # the matching step). Not part of the identity: the matches do not depend on it.
-    workers: int | None = None
     # Pairs per forward pass; not part of the identity (padded pairs agree to rounding).
     batch_size: int = 1
     precision: str = "fp32"  # fp16 or bf16: autocast, part of the identity
@@ -405,27 +398,22 @@ def torch_cpu() -> Any:
 
 class LightGlueMatcher:
     def __init__(self, device: str = "auto", **options: Any):
+        if "workers" in options:  # an option LightGlue once had: say where it went
+            raise ConfigError(
+                "lightglue: the workers option is gone; parallelism is the executor's: "
+                "--executor processes --workers N"
+            )
         self.config = LightGlueConfig(**options)
         if self.config.features is not None and self.config.features not in PRESETS:
             raise UnknownNameError("LightGlue weights", self.config.features, PRESETS)
-        workers, batch_size = self.config.workers, self.config.batch_size
-        if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
-            raise ConfigError(
-                f"lightglue: workers must be a whole number ≥ 1 (or null: automatic), not {workers!r}"
-            )
+        batch_size = self.config.batch_size
         if not isinstance(batch_size, int) or isinstance(batch_size, bool) or batch_size < 1:
             raise ConfigError(f"lightglue: batch_size must be a whole number ≥ 1, not {batch_size!r}")
         check_precision(self.config.precision, "lightglue")
         self.device = resolve_device(device)
-        if self.device.type != "cpu" and workers not in (None, 1):
-            raise ConfigError(
-                f"lightglue: workers={workers} is for the CPU; on {self.device} drop it "
-                "and raise batch_size instead"
-            )
         self.preset = self.config.features
         self._model: Any = None
         self._runner: LightGlueRunner | None = None
-        self._pool: Any = None
 
     @property
     def db_3d_only(self) -> bool:
@@ -439,7 +427,7 @@ class LightGlueMatcher:
             **{
                 k: v
                 for k, v in asdict(self.config).items()
-                if k not in ("weights", "workers", "db_3d_only", "batch_size", "precision")
+                if k not in ("weights", "db_3d_only", "batch_size", "precision")
             },
             **precision_identity(self.config.precision),
         }
@@ -460,7 +448,6 @@ class LightGlueMatcher:
             )
         weights_path(preset, self.config.weights)
         if preset != self.preset:
-            self.close()
             self.preset, self._model, self._runner = preset, None, None
 
     def model(self) -> Any:
@@ -496,20 +483,6 @@ class LightGlueMatcher:
         if self.config.batch_size > 1:  # pairs of similar sizes share a batch, so little of it is padding
             order.sort(key=lambda k: (len(pairs[k][0]), len(pairs[k][1])))
         results = [_no_matches(f0) for f0, _ in pairs]
-        workers = self.workers()
-        if (
-            workers > 1
-            and len(order) > 1
-            and (self.config.workers is not None or self._pool is not None or len(order) >= AUTO_MIN_PAIRS)
-        ):
-            pool = self.pool()
-            size = self.config.batch_size
-            chunks = [order[start : start + size] for start in range(0, len(order), size)]
-            futures = [pool.submit(_worker_match, [pairs[k] for k in chunk]) for chunk in chunks]
-            for chunk, future in zip(chunks, futures):
-                for k, result in zip(chunk, future.result()):
-                    results[k] = result
-            return results
         runner = self.runner()
         found = run_in_batches(
             lambda chunk: runner.match([pairs[k] for k in chunk]), order, self.config.batch_size, "lightglue"
@@ -518,63 +491,6 @@ class LightGlueMatcher:
             results[k] = result
         return results
 
-    def workers(self) -> int:
-        """How many processes match a large enough batch (see LightGlueConfig.workers); one off the CPU."""
-        if self.device.type != "cpu":
-            return 1
-        if self.config.workers is not None:
-            return self.config.workers
-        from ..features.learned import configure_torch_threads
-
-        requested = os.environ.get("NOCVL_THREADS") or os.environ.get("OMP_NUM_THREADS")
-        per_worker = configure_torch_threads() if requested else 1
-        return max(1, min(AUTO_MAX_WORKERS, usable_cores() // per_worker))
-
-    def pool(self) -> Any:
-        """``workers`` spawned processes (fork is unsafe after torch's OpenMP started), kept for
-        the matcher's lifetime, each with its own model and prepared-image cache."""
-        if self._pool is None:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
-            workers = self.workers()
-            threads = max(1, usable_cores() // workers)
-            options = {**asdict(self.config), "workers": 1, "features": self.preset, "device": "cpu"}
-            self._pool = ProcessPoolExecutor(
-                workers,
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=_worker_start,
-                initargs=(options, threads),
-            )
-            weakref.finalize(self, self._pool.shutdown, wait=False, cancel_futures=True)
-        return self._pool
-
-    def close(self) -> None:
-        """Stop the worker processes (a later match starts new ones)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
-
-
-AUTO_MIN_PAIRS = 16  # workers=None: smaller calls run in this process (a worker takes seconds to start)
-AUTO_MAX_WORKERS = (
-    4  # workers=None: each worker holds its own torch, model and cache (~1.5 GB at 5000 keypoints)
-)
-
 
 def _no_matches(features: LocalFeatures) -> tuple[np.ndarray, np.ndarray]:
     return np.full(len(features), -1, np.int32), np.zeros(len(features), np.float32)
-
-
-_WORKER: LightGlueRunner | None = None
-
-
-def _worker_start(options: dict[str, Any], threads: int) -> None:
-    os.environ["NOCVL_THREADS"] = os.environ["OMP_NUM_THREADS"] = str(threads)
-    global _WORKER
-    _WORKER = LightGlueMatcher(**options).runner()
-
-
-def _worker_match(pairs: list[tuple[LocalFeatures, LocalFeatures]]) -> list[tuple[np.ndarray, np.ndarray]]:
-    assert _WORKER is not None
-    return _WORKER.match(pairs)
