@@ -97,6 +97,7 @@ class Run:
     executor_config: ExecutorConfig
     record: dict[str, Any]  # config.json's content; metrics.json adds components, run key, cost
     steps: StepLog
+    run_key: str | None = None  # set by cached_metrics: what an identical earlier run matches
 
     def log(self, name: str, result: Result) -> Result:
         """Log a step's line and cost (nothing for ``None``: a step with nothing to do) and
@@ -118,16 +119,15 @@ class Run:
         earlier run in this folder, if any. Cached inputs are immutable under their
         configuration-hash names, so the record, the manifest and the pairs decide."""
         write_json(self.run_dir / "manifest.json", manifest)
-        self.record["run_key"] = stable_hash([self.record, manifest, pairs])
-        return cached_metrics(self.run_dir, self.record["run_key"])
+        self.run_key = stable_hash([self.record, manifest, pairs])
+        return cached_metrics(self.run_dir, self.run_key)
 
     def metrics_record(self) -> dict[str, Any]:
         """What metrics.json records beside the metrics: the configuration, the components'
         identities, where the work ran, the run key and every step's cost."""
-        record = {k: v for k, v in self.record.items() if k != "run_key"}
-        record["executor"] = self.executor_config.record()
-        if "run_key" in self.record:
-            record["run_key"] = self.record["run_key"]
+        record = {**self.record, "executor": self.executor_config.record()}
+        if self.run_key is not None:
+            record["run_key"] = self.run_key
         num_database, num_queries = len(self.dataset.database), len(self.dataset.queries)
         return {**record, "cost": self.steps.cost(self.executor_config, num_database, num_queries)}
 

@@ -174,7 +174,7 @@ def stored_features(
     (the very file the local-features step uses for the same extractor) and point the
     retriever at it."""
     path = workspace.features(model.extractor.identity())
-    names = [*dataset.database, *(q.name for q in dataset.queries)]
+    names = dataset.image_names
     extract_features(
         Component("features", model.features_config, model.extractor),
         dataset.image_root,
